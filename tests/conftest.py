@@ -1,0 +1,9 @@
+"""Shared test setup: the project root on sys.path, and one torch thread (tiny tensors, shared machine)."""
+
+import os
+import sys
+
+import torch
+
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+torch.set_num_threads(1)
