@@ -108,7 +108,15 @@ def test_low_precision_within_2e3_of_float64(dtype):
     assert rel_err(got, want) <= LOW_TOL[dtype]
     abar = torch.full((4, 1, 1, 1), 0.7)
     noise = torch.randn(x.shape).to(dtype)
-    g = core.spg(lambda v: torch.tanh(v), x, abar, 0.3, 9, mask=mask, noise=noise)
+    g = core.spg(
+        lambda v: torch.tanh(v.float()).to(v.dtype),
+        x,
+        abar,
+        0.3,
+        9,
+        mask=mask,
+        noise=noise,
+    )
     w = ref.spg(
         lambda v: torch.tanh(v),
         x.double(),
