@@ -90,10 +90,8 @@ class _SPGModel:
         out = self.model(x, ts, **kwargs)
         d, t, s = self.diffusion, self.t, getattr(self.diffusion, _STATE)
         n = d.num_timesteps
-        if (s["start"], s["stop"]) != (
-            0.0,
-            1.0,
-        ):  # the only host read, and only with an interval
+        # The only host read of t, and only when an interval is set.
+        if (s["start"], s["stop"]) != (0.0, 1.0):
             if not spg_core.guided_step(n - 1 - int(t[0]), n, s["start"], s["stop"]):
                 return out
         eps = d.model_mean_type.name == "EPSILON"
@@ -104,6 +102,7 @@ class _SPGModel:
             return d._predict_xstart_from_eps(x_t, t, o) if eps else o
 
         def denoise(x_t):
+            x_t = x_t.to(x.dtype)  # the weak call gets the main call's input dtype
             with torch.no_grad():
                 return to_x0(x_t, self.model(x_t, ts, **kwargs))
 

@@ -1,0 +1,38 @@
+"""SPG on an unpatched GMD diffusion at run time: ``enable_spg(diffusion, preset="gmd")``.
+
+GMD's motion models predict x0 and its trajectory models epsilon (``[B, 263, 1, T]`` and
+``[B, 4, 1, T]``, time last); generation uses 196 frames with ``y['mask']`` (bool
+``[B, 1, 1, 196]``, True on real frames), which the smoothing honours. The shared adapter
+wraps the model inside ``p_mean_variance``, i.e. inside GMD's ``autocast`` and after CFG;
+for an epsilon model it guides in x0 space and converts back, so GMD's own clipping
+(``process_xstart``) still sees an epsilon. A two-head model's tuple output keeps its
+second head. The weak call runs under ``no_grad``, so GMD's grad-enabled loops
+(``cond_fn_with_grad``) still differentiate ``pred_xstart`` through the main call only.
+"""
+
+from adapters.guided_diffusion import disable_spg, enable_spg
+
+__all__ = ["PRESETS", "enable_spg", "disable_spg", "enable_from_args"]
+
+# The paper's GMD presets (spg_core.PRESETS): SPG alone / with classifier-free guidance.
+PRESETS = ("gmd", "gmd-cfg")
+
+
+def enable_from_args(diffusion, args):
+    """enable_spg with GMD-style args (spg_*; spg_traj_scale/kernel when args.traj_only; absent = off)."""
+    if getattr(args, "traj_only", False):  # the trajectory model of two-stage sampling
+        scale = getattr(args, "spg_traj_scale", 0.0)
+        kernel = getattr(args, "spg_traj_kernel", 5)
+        preset = None
+    else:
+        scale = getattr(args, "spg_scale", None)
+        kernel = getattr(args, "spg_kernel", None)
+        preset = getattr(args, "spg_preset", None)
+    return enable_spg(
+        diffusion,
+        scale,
+        kernel,
+        getattr(args, "spg_start", 0.0),
+        getattr(args, "spg_stop", 1.0),
+        preset=preset,
+    )
