@@ -1,0 +1,155 @@
+"""Every patches/*.patch: pinned-commit header, byte-identical vendored spg_core.py, the refresh tool.
+
+With ``SPG_UPSTREAM_<NAME>`` pointing at a checkout of the pinned commit, each patch must
+also pass ``git apply --check`` (no fuzz, no whitespace warning) on a copy of it.
+"""
+
+import os
+import subprocess
+import sys
+
+import pytest
+
+from patches import CORE, patch_files, refresh
+from verify import upstream
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+PATCHES = patch_files()
+NAMES = [os.path.basename(p)[: -len(".patch")] for p in PATCHES]
+
+
+def _read(path: str) -> bytes:
+    with open(path, "rb") as f:
+        return f.read()
+
+
+def test_there_are_patches():
+    assert "mdm" in NAMES
+
+
+@pytest.mark.parametrize("path", PATCHES, ids=NAMES)
+def test_vendored_spg_core_is_byte_identical(path):
+    assert refresh.vendored(_read(path)) == _read(CORE), (
+        "%s: stale spg_core.py copy; run python -m patches.refresh" % path
+    )
+
+
+@pytest.mark.parametrize("path", PATCHES, ids=NAMES)
+def test_refresh_is_a_no_op_on_a_fresh_patch(path):
+    patch = _read(path)
+    assert refresh.refreshed(patch, _read(CORE)) == patch
+
+
+@pytest.mark.parametrize("path", PATCHES, ids=NAMES)
+def test_header_names_the_pinned_repository_and_commit(path):
+    name = os.path.basename(path)[: -len(".patch")]
+    assert name in upstream.PINS, "no pinned commit for %s" % name
+    repo, commit = upstream.PINS[name]
+    header = refresh.split_sections(_read(path))[0].decode("utf-8")
+    assert header.strip(), "%s has no header above the first diff" % path
+    assert repo in header and commit in header
+    assert "\n--- " not in header and "\n+++ " not in header  # git apply ignores it
+
+
+@pytest.mark.parametrize("path", PATCHES, ids=NAMES)
+def test_vendored_section_is_a_new_file_at_the_root(path):
+    sections = [s for s in refresh.split_sections(_read(path))[1] if refresh.is_core(s)]
+    assert len(sections) == 1
+    assert refresh.section_path(sections[0]) == "spg_core.py"
+    assert b"\nnew file mode 100644\n" in sections[0]
+
+
+@pytest.mark.parametrize("path", PATCHES, ids=NAMES)
+def test_added_lines_have_no_trailing_whitespace(path):
+    for line in _read(path).decode("utf-8").splitlines():
+        if line.startswith("+") and not line.startswith("+++ "):
+            assert line == line.rstrip(), "%s: %r" % (path, line)
+
+
+def _git_diff_of_new_file(tmp_path, content: bytes) -> bytes:
+    """What git itself writes for adding a file with this content."""
+    repo = tmp_path / "repo"
+    repo.mkdir()
+    env = dict(os.environ, GIT_CEILING_DIRECTORIES=str(tmp_path))
+    run = lambda *a: subprocess.run(
+        ["git"] + list(a), cwd=str(repo), env=env, stdout=subprocess.PIPE, check=True
+    ).stdout
+    run("init", "-q")
+    (repo / "spg_core.py").write_bytes(content)
+    run("add", "spg_core.py")
+    return run(
+        "-c",
+        "core.abbrev=7",
+        "diff",
+        "--cached",
+        "--no-color",
+        "--no-ext-diff",
+        "--src-prefix=a/",
+        "--dst-prefix=b/",
+    )
+
+
+@pytest.mark.parametrize(
+    "content",
+    [b"x = 1\n", b"x = 1", b"a\nb\n", b"a\n\nb", None],
+    ids=["one-line", "no-newline", "two-lines", "no-newline-2", "spg_core"],
+)
+def test_new_file_section_is_what_git_writes(tmp_path, content):
+    content = _read(CORE) if content is None else content
+    try:
+        want = _git_diff_of_new_file(tmp_path, content)
+    except (OSError, subprocess.CalledProcessError):
+        pytest.skip("git is not usable here")
+    assert refresh.new_file_section("spg_core.py", content) == want
+    assert refresh.vendored(want) == content
+
+
+def test_refresh_check_and_rewrite(tmp_path):
+    good = _read(os.path.join(ROOT, "patches", "mdm.patch"))
+    stale = tmp_path / "stale.patch"
+    stale.write_bytes(good.replace(b"\n+import math\n", b"\n+import cmath\n", 1))
+    missing = tmp_path / "missing.patch"
+    header, sections = refresh.split_sections(good)
+    missing.write_bytes(
+        header + b"".join(s for s in sections if not refresh.is_core(s))
+    )
+    fresh = tmp_path / "fresh.patch"
+    fresh.write_bytes(good)
+    cmd = [sys.executable, "-m", "patches.refresh"]
+    files = [str(stale), str(missing), str(fresh)]
+
+    p = subprocess.run(cmd + ["--check"] + files, cwd=ROOT, stdout=subprocess.PIPE)
+    assert p.returncode == 1
+    out = p.stdout.decode()
+    assert str(stale) in out and str(missing) in out and str(fresh) not in out
+    assert stale.read_bytes() != good  # --check changes nothing
+
+    p = subprocess.run(cmd + files, cwd=ROOT, stdout=subprocess.PIPE)
+    assert p.returncode == 0
+    assert stale.read_bytes() == good and fresh.read_bytes() == good
+    assert refresh.vendored(missing.read_bytes()) == _read(CORE)
+    p = subprocess.run(cmd + ["--check"] + files, cwd=ROOT, stdout=subprocess.PIPE)
+    assert p.returncode == 0
+
+
+def test_refresh_check_passes_on_the_repository():
+    p = subprocess.run(
+        [sys.executable, "-m", "patches.refresh", "--check"],
+        cwd=ROOT,
+        stdout=subprocess.PIPE,
+    )
+    assert p.returncode == 0, p.stdout.decode()
+
+
+@pytest.mark.parametrize("path", PATCHES, ids=NAMES)
+def test_git_apply_check_on_the_pinned_checkout(path, tmp_path):
+    name = os.path.basename(path)[: -len(".patch")]
+    checkout = os.environ.get("SPG_UPSTREAM_%s" % name.upper())
+    if not checkout:
+        pytest.skip(
+            "set SPG_UPSTREAM_%s to a checkout of %s at %s"
+            % ((name.upper(),) + upstream.PINS[name])
+        )
+    base, patched, err = upstream.prepare(name, checkout, str(tmp_path))
+    assert err is None, err
+    assert _read(os.path.join(patched, "spg_core.py")) == _read(CORE)
