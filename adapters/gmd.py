@@ -11,6 +11,7 @@ second head. The weak call runs under ``no_grad``, so GMD's grad-enabled loops
 """
 
 from adapters.guided_diffusion import disable_spg, enable_spg
+from adapters.guided_diffusion import enable_from_args as _from_args
 
 __all__ = ["PRESETS", "enable_spg", "disable_spg", "enable_from_args"]
 
@@ -19,20 +20,8 @@ PRESETS = ("gmd", "gmd-cfg")
 
 
 def enable_from_args(diffusion, args):
-    """enable_spg with GMD-style args (spg_*; spg_traj_scale/kernel when args.traj_only; absent = off)."""
-    if getattr(args, "traj_only", False):  # the trajectory model of two-stage sampling
-        scale = getattr(args, "spg_traj_scale", 0.0)
-        kernel = getattr(args, "spg_traj_kernel", 5)
-        preset = None
-    else:
-        scale = getattr(args, "spg_scale", None)
-        kernel = getattr(args, "spg_kernel", None)
-        preset = getattr(args, "spg_preset", None)
-    return enable_spg(
-        diffusion,
-        scale,
-        kernel,
-        getattr(args, "spg_start", 0.0),
-        getattr(args, "spg_stop", 1.0),
-        preset=preset,
-    )
+    """enable_spg with GMD-style args: spg_traj_{scale,kernel} when args.traj_only, else spg_*; absent = off."""
+    traj = getattr(
+        args, "traj_only", False
+    )  # the trajectory model of two-stage sampling
+    return _from_args(diffusion, args, "spg_traj_" if traj else "spg_")

@@ -67,6 +67,18 @@ def enable_spg(
     return diffusion
 
 
+def enable_from_args(diffusion, args, prefix: str = "spg_"):
+    """enable_spg from CLI args: PREFIX{scale,kernel,preset}, spg_start, spg_stop (absent = off)."""
+    return enable_spg(
+        diffusion,
+        getattr(args, prefix + "scale", None),
+        getattr(args, prefix + "kernel", None),
+        getattr(args, "spg_start", 0.0),
+        getattr(args, "spg_stop", 1.0),
+        preset=getattr(args, prefix + "preset", None),
+    )
+
+
 def disable_spg(diffusion):
     """Undo enable_spg (no-op if it is off); returns diffusion."""
     if hasattr(diffusion, _STATE):
