@@ -1,0 +1,966 @@
+"""OmniControl child of the upstream harness: OmniControl's own sampler, ControlNet model, CFG wrapper and CLI.
+
+Role ``base`` (the unpatched checkout) samples with SPG off and with the runtime adapter
+(``adapters.omnicontrol.enable_spg``) on, and saves the results into WORK. Role ``patched``
+samples with the patched code, compares with ``base`` and with the float64
+``verify.reference`` sampler, and drives the patched CLI (``utils/parser_util``).
+
+Settings (196 frames, as OmniControl hard-codes; ``p_sample_loop`` with ``clip_denoised=False``
+as ``sample/generate.py`` and the evaluation call it):
+
+- no hint: MockDenoiser (x0 or eps, ``[B, 263, 1, 196]``), text condition, with and without
+  OmniControl's ``ClassifierFreeSampleModel``; the full 1000-step diffusion that
+  ``create_gaussian_diffusion`` builds from an ``args.json`` and the CLI flags, and 1000 -> 50
+  respaced ``SpacedDiffusion`` (masked lengths, step interval, eps prediction with fixed large
+  variance). These match the reference.
+- with a hint: OmniControl's own ``CMDM`` (ControlNet branch + MDM branch, shrunk to width 16,
+  2 layers, all weights random so the zero-initialised ControlNet output matters), pelvis
+  trajectory hints ``y['hint']`` ``[B, 196, 66]``, and the spatial ``guide()`` after
+  ``p_mean_variance`` (autograd through ``recover_from_ric``). There the reference does not
+  apply (``guide()`` is not SPG), so: patched off == unpatched, patched on == adapter, and
+  every model call (main and weak, conditional and CFG-unconditional) sees the same hint and
+  runs the ControlNet branch. ``guide()`` runs 500 gradient steps on each of the last 10
+  (spaced) steps, so the 50-step text+hint+CFG run stops after the 40 steps above t = 10, and
+  a 4-step run goes down to t = 0.
+
+``GaussianDiffusion.__init__`` loads ``dataset/humanml_spatial_norm/{Mean_raw,Std_raw}.npy``
+(66) and ``dataset/HumanML3D/{Mean,Std}.npy`` (263) relative to the working directory: the
+child writes deterministic stand-ins into WORK (its cwd). Stand-ins: a deterministic text
+encoder for ``clip`` and a skeleton-free ``model.rotation2xyz`` (neither is called by
+sampling), scipy when it is not installed (imported, never called); ``np.float`` (removed in
+numpy 1.24, used by OmniControl's quaternion module) is restored in this process only.
+"""
+
+import contextlib
+import io
+import json
+import os
+import sys
+import types
+from typing import Any, Dict, Iterator, List, Optional, Sequence, Tuple
+
+import numpy as np
+import torch
+
+from verify.table import Row
+from verify.upstream import stubs
+
+T, NFEATS = 196, 263  # OmniControl: 196 frames, HumanML3D features
+# A float32 OmniControl loop vs the float64 reference, max |a - b| / max(1, |b|), after 50 steps
+# and after 1000 steps: float32 rounding drifts over the longer run (measured 1.4e-4 with SPG
+# off, see the 'SPG off ... reference' row, and 2.7e-4 with SPG on).
+LOOP_TOL = 1e-4
+LOOP_TOL_1000 = 1e-3
+# The same loops run in float64 (see _float64): only float64 rounding is left.
+F64_TOL = 1e-9
+MOCK_SEED = 11
+TEXTS = ["a person walks forward", "a person jumps over an obstacle"]
+CFG = 2.5  # OmniControl's default --guidance_param
+PRESET_TEXT = ["--spg_preset", "omnicontrol-spatial-prompt"]  # scale 0.2, kernel 3
+PRESET_SPATIAL = ["--spg_preset", "omnicontrol-spatial"]  # scale 0.1, kernel 3
+INTERVAL = ["--spg_scale", "0.5", "--spg_kernel", "7"]
+INTERVAL += ["--spg_start", "0.2", "--spg_stop", "0.6"]
+SETTINGS = {
+    tuple(PRESET_TEXT): (0.2, 3, 0.0, 1.0),
+    tuple(PRESET_SPATIAL): (0.1, 3, 0.0, 1.0),
+    tuple(INTERVAL): (0.5, 7, 0.2, 0.6),
+}
+
+# kind 'args': OmniControl's generate_args + create_gaussian_diffusion (1000 steps, x0, fixed
+# small); 'ddimN' / 'ddimN-eps': SpacedDiffusion(space_timesteps(1000, 'ddimN')) built directly
+# (eps: epsilon prediction with fixed large variance). model 'mock' or 'cmdm'; steps: how many
+# sampling steps to run (None = all, down to t = 0).
+CASES = [
+    dict(
+        name="1000 steps +cfg",
+        kind="args",
+        model="mock",
+        cfg=True,
+        lengths=[T],
+        flags=PRESET_TEXT,
+        tol=LOOP_TOL_1000,
+    ),
+    dict(
+        name="50 steps masked interval",
+        kind="ddim50",
+        model="mock",
+        cfg=False,
+        lengths=[T, 120],
+        flags=INTERVAL,
+    ),
+    dict(
+        name="50 steps eps-pred",
+        kind="ddim50-eps",
+        model="mock",
+        cfg=True,
+        lengths=[150, T],
+        flags=PRESET_SPATIAL,
+    ),
+    dict(
+        name="hint+text+cfg 50 steps to t=10",
+        kind="ddim50",
+        model="cmdm",
+        cond_mode="both_text_spatial",
+        cfg=True,
+        lengths=[T, 150],
+        flags=PRESET_TEXT,
+        steps=40,
+    ),
+    dict(
+        name="hint only 4 steps to t=0",
+        kind="ddim4",
+        model="cmdm",
+        cond_mode="only_spatial",
+        cfg=False,
+        lengths=[T],
+        flags=PRESET_SPATIAL,
+    ),
+]
+HOST_READ_CASE = 2  # a mock case with the default interval
+
+
+def child(role: str, tree: str, work: str) -> Iterator[Row]:
+    """The rows of one role (base saves its samples into WORK and returns no rows)."""
+    torch.set_num_threads(
+        1
+    )  # same arithmetic in both processes, and fast on a loaded CPU
+    if not hasattr(np, "float"):
+        np.float = (
+            float  # numpy >= 1.24 removed it; OmniControl's quaternion.py uses it
+        )
+    stubs.install(*stubs.missing("scipy"))
+    _install_stand_ins()
+    _write_stats(work)
+    model_path = _write_args_json(work, role)
+    if role == "base":
+        return iter(_base(work, model_path))
+    if role == "patched":
+        return iter(_patched(tree, work, model_path))
+    raise ValueError("role must be 'base' or 'patched', got %r" % role)
+
+
+# ---------------------------------------------------------------- stand-ins and files
+
+
+class _TextEncoder(torch.nn.Module):
+    """Stand-in for a CLIP model: encode_text(tokens [B, L]) -> [B, 512], deterministic."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        g = torch.Generator()
+        g.manual_seed(3)
+        table = torch.randn(128, 512, generator=g, dtype=torch.float64) * 0.5
+        self.table = torch.nn.Parameter(table.float(), requires_grad=False)
+
+    def encode_text(self, tokens: torch.Tensor) -> torch.Tensor:
+        w = torch.arange(1, tokens.shape[1] + 1, dtype=torch.float32) / tokens.shape[1]
+        return (self.table[tokens % 128] * w[None, :, None]).sum(1)
+
+
+def _install_stand_ins() -> None:
+    """sys.modules entries for clip and model.rotation2xyz (SMPL files), before OmniControl imports them."""
+    clip = types.ModuleType("clip")
+
+    def load(version, device="cpu", jit=False):
+        return _TextEncoder(), None
+
+    def tokenize(texts, context_length=77, truncate=True):
+        rows = [[ord(c) for c in s[:context_length]] for s in texts]
+        return torch.tensor([r + [0] * (context_length - len(r)) for r in rows])
+
+    clip.load, clip.tokenize = load, tokenize
+    clip.model = types.SimpleNamespace(convert_weights=lambda model: None)
+    sys.modules["clip"] = clip
+
+    r2x = types.ModuleType("model.rotation2xyz")
+
+    class Rotation2xyz:
+        """Stand-in: sampling never converts to SMPL vertices."""
+
+        def __init__(self, device, dataset="amass"):
+            self.smpl_model = torch.nn.Module()
+
+        def __call__(self, *args, **kwargs):
+            raise NotImplementedError("stand-in Rotation2xyz")
+
+    r2x.Rotation2xyz = Rotation2xyz
+    sys.modules["model.rotation2xyz"] = r2x
+
+
+def _stats() -> Dict[str, np.ndarray]:
+    """Deterministic stand-ins for the four normalisation files (float32, right shapes)."""
+    g = np.random.RandomState(5)
+    return {
+        "dataset/humanml_spatial_norm/Mean_raw.npy": (g.randn(66) * 0.3).astype(
+            np.float32
+        ),
+        "dataset/humanml_spatial_norm/Std_raw.npy": g.uniform(0.2, 1.0, 66).astype(
+            np.float32
+        ),
+        "dataset/HumanML3D/Mean.npy": (g.randn(NFEATS) * 0.1).astype(np.float32),
+        "dataset/HumanML3D/Std.npy": g.uniform(0.05, 0.3, NFEATS).astype(np.float32),
+    }
+
+
+def _write_stats(work: str) -> None:
+    """Write the stand-ins into WORK (the child's cwd), where GaussianDiffusion looks for them."""
+    if os.path.realpath(os.getcwd()) != os.path.realpath(work):
+        raise RuntimeError(
+            "the child must run with cwd = WORK (%s), not %s" % (work, os.getcwd())
+        )
+    for rel, arr in _stats().items():
+        os.makedirs(os.path.dirname(os.path.join(work, rel)), exist_ok=True)
+        np.save(os.path.join(work, rel), arr)
+
+
+def _write_args_json(work: str, role: str) -> str:
+    """args.json of an OmniControl model (its option defaults: cosine, sigma_small); the model path."""
+    from argparse import ArgumentParser
+
+    from utils import parser_util
+
+    p = ArgumentParser()
+    parser_util.add_data_options(p)
+    parser_util.add_model_options(p)
+    parser_util.add_diffusion_options(p)
+    folder = os.path.join(work, "model-" + role)
+    os.makedirs(folder, exist_ok=True)
+    with open(os.path.join(folder, "args.json"), "w") as f:
+        json.dump(vars(p.parse_args([])), f, indent=1)
+    return os.path.join(folder, "model_humanml3d.pt")  # never loaded
+
+
+@contextlib.contextmanager
+def _argv(argv: Sequence[str]):
+    """sys.argv = argv inside the block."""
+    old = sys.argv
+    sys.argv = list(argv)
+    try:
+        yield
+    finally:
+        sys.argv = old
+
+
+def _parse(parser: str, model_path: str, flags: Sequence[str]):
+    """OmniControl's own parser function (generate_args, evaluation_parser) on these flags."""
+    from utils import parser_util
+
+    with _argv([parser, "--model_path", model_path] + list(flags)):
+        with contextlib.redirect_stdout(io.StringIO()):
+            return getattr(parser_util, parser)()
+
+
+# ---------------------------------------------------------------- diffusion, models, inputs
+
+
+def _spg_kwargs(flags: Sequence[str]) -> Dict[str, Any]:
+    if not flags:
+        return {}
+    s = SETTINGS[tuple(flags)]
+    return dict(spg_scale=s[0], spg_kernel=s[1], spg_start=s[2], spg_stop=s[3])
+
+
+def _diffusion(case: Dict[str, Any], model_path: str, flags: Sequence[str]):
+    """The case's diffusion; flags go through OmniControl's CLI (kind 'args') or become spg_* kwargs."""
+    from diffusion import gaussian_diffusion as gd
+    from diffusion.respace import SpacedDiffusion, space_timesteps
+    from utils.model_util import create_gaussian_diffusion
+
+    if case["kind"] == "args":
+        return create_gaussian_diffusion(_parse("generate_args", model_path, flags))
+    spacing, _, eps = case["kind"].partition("-")
+    return SpacedDiffusion(
+        use_timesteps=space_timesteps(1000, spacing),
+        betas=gd.get_named_beta_schedule("cosine", 1000),
+        model_mean_type=gd.ModelMeanType.EPSILON if eps else gd.ModelMeanType.START_X,
+        model_var_type=(
+            gd.ModelVarType.FIXED_LARGE if eps else gd.ModelVarType.FIXED_SMALL
+        ),
+        loss_type=gd.LossType.MSE,
+        rescale_timesteps=False,
+        lambda_vel=0.0,
+        lambda_rcxyz=0.0,
+        lambda_fc=0.0,
+        dataset="humanml",
+        **_spg_kwargs(flags),
+    )
+
+
+def _record(module: torch.nn.Module, hint_block: Optional[torch.nn.Module] = None):
+    """Log every forward of module as (timesteps, y) (no host read) and count hint_block calls."""
+    module.log = []
+    module.hint_calls = [0]
+    forward = type(module).forward
+
+    def logged(x, timesteps, y=None):
+        module.log.append((timesteps.detach().clone(), y))
+        return forward(module, x, timesteps, y)
+
+    module.forward = logged
+    if hint_block is not None:
+        hint_block.register_forward_hook(
+            lambda m, i, o: module.hint_calls.__setitem__(0, module.hint_calls[0] + 1)
+        )
+    return module
+
+
+def _cmdm(cond_mode: str):
+    """OmniControl's CMDM at width 16, 2 layers, every weight random (ControlNet zero-init undone)."""
+    from model.cmdm import CMDM
+
+    with contextlib.redirect_stdout(io.StringIO()):
+        m = CMDM(
+            "",
+            NFEATS,
+            1,
+            1,
+            True,
+            "rot6d",
+            True,
+            True,
+            latent_dim=16,
+            ff_size=32,
+            num_layers=2,
+            num_heads=4,
+            dropout=0.1,
+            activation="gelu",
+            data_rep="hml_vec",
+            dataset="humanml",
+            arch="trans_enc",
+            clip_version="ViT-B/32",
+            cond_mode=cond_mode,
+            cond_mask_prob=0.1,
+        )
+    g = torch.Generator()
+    g.manual_seed(MOCK_SEED)
+    with torch.no_grad():
+        for name, p in m.named_parameters():
+            if name.startswith("clip_model."):
+                continue
+            fan_in = p.shape[-1] if p.dim() > 1 else 16
+            p.copy_(
+                torch.randn(p.shape, generator=g, dtype=torch.float64).float()
+                / fan_in**0.5
+            )
+    m.eval()
+    return _record(m, m.input_hint_block)
+
+
+def _model(case: Dict[str, Any]):
+    """(model to sample with, the inner logged model): mock or CMDM, in OmniControl's CFG wrapper if cfg."""
+    from model.cfg_sampler import ClassifierFreeSampleModel
+    from verify.mocks import MockDenoiser
+
+    if case["model"] == "cmdm":
+        inner = _cmdm(case["cond_mode"])
+    else:
+        pred = "eps" if case["kind"].endswith("-eps") else "x0"
+        inner = _record(MockDenoiser(NFEATS, pred=pred, layout="bcft", seed=MOCK_SEED))
+        inner.cond_mode = "only_text"  # what OmniControl's CFG wrapper accepts
+        inner.eval()
+    model = ClassifierFreeSampleModel(inner) if case["cfg"] else inner
+    model.eval()
+    return model, inner
+
+
+def _hint(lengths: Sequence[int]) -> torch.Tensor:
+    """Normalised pelvis-trajectory hints [B, 196, 66] as OmniControl's dataset builds them (0 = no control)."""
+    mean, std = (
+        _stats()["dataset/humanml_spatial_norm/Mean_raw.npy"],
+        _stats()["dataset/humanml_spatial_norm/Std_raw.npy"],
+    )
+    g = torch.Generator()
+    g.manual_seed(17)
+    hint = torch.zeros(len(lengths), T, 22, 3)
+    for b, n in enumerate(lengths):
+        path = torch.cumsum(torch.randn(n, 3, generator=g) * 0.05, 0)
+        path[:, 1] += 0.9  # pelvis height
+        # even samples: dense control (every frame), odd: sparse (every 25th frame)
+        frames = torch.arange(n) if b % 2 == 0 else torch.arange(0, n, 25)
+        hint[b, frames, 0] = path[frames]
+    joints = hint.reshape(len(lengths), T, 66)
+    norm = (joints - torch.from_numpy(mean)) / torch.from_numpy(std)
+    return norm * (joints != 0).float()  # uncontrolled joints stay 0, as in the dataset
+
+
+def _kwargs(case: Dict[str, Any]) -> Dict[str, Any]:
+    """model_kwargs as OmniControl's collate builds them: y with mask, lengths, text (+ hint, CFG scale)."""
+    from verify.mocks import make_mask
+
+    lengths = case["lengths"]
+    y = {
+        "mask": make_mask(lengths, T),
+        "lengths": torch.tensor(lengths),
+        "text": (
+            TEXTS[: len(lengths)]
+            if case.get("cond_mode") != "only_spatial"
+            else [""] * len(lengths)
+        ),
+    }
+    if case["model"] == "cmdm":
+        y["hint"] = _hint(lengths)
+    if case["cfg"]:
+        y["scale"] = torch.ones(len(lengths)) * CFG
+    return {"y": y}
+
+
+def _sample(diffusion, case: Dict[str, Any], seed: int):
+    """OmniControl's p_sample_loop (or its progressive loop, stopped after case['steps'] steps) for the case.
+
+    Returns (sample [B, 263, 1, T], pred_xstart of the last step run, inner-model call log,
+    ControlNet (hint block) calls, guide() calls, model_kwargs).
+    """
+    model, inner = _model(case)
+    kwargs = _kwargs(case)
+    guides = [0]
+    if "hint" in kwargs["y"]:
+        guide = diffusion.guide
+
+        def counted(*args, **kw):
+            guides[0] += 1
+            return guide(*args, **kw)
+
+        # an instance attribute: the class's guide() runs unchanged inside it
+        diffusion.guide = counted
+    shape = (len(case["lengths"]), NFEATS, 1, T)
+    torch.manual_seed(seed)
+    if case.get("steps") is None:
+        out = diffusion.p_sample_loop(
+            model, shape, clip_denoised=False, model_kwargs=kwargs, progress=False
+        )
+        xstart = out
+    else:
+        loop = diffusion.p_sample_loop_progressive(
+            model, shape, clip_denoised=False, model_kwargs=kwargs, progress=False
+        )
+        for i, step in enumerate(loop):
+            if i + 1 == case["steps"]:
+                break
+        loop.close()
+        out, xstart = step["sample"], step["pred_xstart"]
+    if "hint" in kwargs["y"]:
+        del diffusion.guide
+    calls = [(ts, y) for ts, y in inner.log]
+    return (
+        out.detach().clone(),
+        xstart.detach().clone(),
+        calls,
+        inner.hint_calls[0],
+        guides[0],
+        kwargs,
+    )
+
+
+def _steps(calls) -> List[int]:
+    """A model's call log as original timesteps (reads them on the host, after sampling)."""
+    return [int(ts.reshape(-1)[0]) for ts, _ in calls]
+
+
+def _hint_err(calls, kwargs, hint_calls: int, cfg: bool) -> int:
+    """Calls that did not see the given hint/text/CFG pattern, plus ControlNet calls missing."""
+    want = kwargs["y"]
+    bad = abs(hint_calls - len(calls))
+    for k, (_, y) in enumerate(calls):
+        uncond = bool(y.get("uncond", False))
+        hint, text = y.get("hint"), y.get("text")
+        ok = torch.is_tensor(hint) and torch.equal(hint, want["hint"])
+        ok = ok and text is not None and list(text) == list(want["text"])
+        ok = ok and uncond == (cfg and k % 2 == 1)  # CFG: (cond, uncond) per model call
+        bad += int(not ok)
+    return bad
+
+
+@contextlib.contextmanager
+def _count_host_reads(counter: List[int]):
+    """Count Python-level reads of tensor values (item, int, float, bool, index, tolist) inside the block."""
+    names = ["item", "tolist", "__int__", "__float__", "__bool__", "__index__"]
+    saved = {}
+    for name in names:
+        orig = getattr(torch.Tensor, name, None)
+        if orig is None:
+            continue
+        saved[name] = (orig, name in torch.Tensor.__dict__)
+
+        def wrap(self, *a, _orig=orig, **k):
+            counter[0] += 1
+            return _orig(self, *a, **k)
+
+        setattr(torch.Tensor, name, wrap)
+    try:
+        yield counter
+    finally:
+        for name, (orig, own) in saved.items():
+            if own:
+                setattr(torch.Tensor, name, orig)
+            else:
+                delattr(torch.Tensor, name)
+
+
+def _host_reads(diffusion, case: Dict[str, Any], seed: int) -> int:
+    reads = [0]
+    with _count_host_reads(reads):
+        _sample(diffusion, case, seed)
+    return reads[0]
+
+
+def _seed(i: int) -> int:
+    return 2000 + i
+
+
+def _summary(run) -> Dict[str, Any]:
+    """What role base saves of one run."""
+    out, xstart, calls, hint_calls, guides, kwargs = run
+    return dict(
+        out=out,
+        xstart=xstart,
+        steps=_steps(calls),
+        hint_calls=hint_calls,
+        guides=guides,
+    )
+
+
+# ---------------------------------------------------------------- role base
+
+
+def _base(work: str, model_path: str) -> List[Row]:
+    """Unpatched OmniControl: SPG off, and the adapter with SPG on; saved to WORK/omnicontrol_base.pt."""
+    from adapters.omnicontrol import enable_spg
+
+    saved = {}  # type: Dict[str, Any]
+    for i, case in enumerate(CASES):
+        off = _sample(_diffusion(case, model_path, []), case, _seed(i))
+        d = enable_spg(
+            _diffusion(case, model_path, []), *SETTINGS[tuple(case["flags"])]
+        )
+        on = _sample(d, case, _seed(i))
+        saved[case["name"]] = dict(off=_summary(off), adapter=_summary(on))
+    case = CASES[HOST_READ_CASE]
+    saved["host_reads_off"] = _host_reads(_diffusion(case, model_path, []), case, 0)
+    d = enable_spg(_diffusion(case, model_path, []), *SETTINGS[tuple(case["flags"])])
+    saved["host_reads_adapter"] = _host_reads(d, case, 0)
+    torch.save(saved, os.path.join(work, "omnicontrol_base.pt"))
+    return []
+
+
+# ---------------------------------------------------------------- role patched
+
+
+def _err(a: torch.Tensor, want: torch.Tensor) -> float:
+    """max |a - want| / max(1, |want|) (NaN if the shapes differ)."""
+    if tuple(a.shape) != tuple(want.shape):
+        return float("nan")
+    a, want = a.double(), want.double()
+    return float(((a - want).abs() / want.abs().clamp(min=1.0)).max())
+
+
+def _diff(a: torch.Tensor, b: torch.Tensor) -> float:
+    """max |a - b| exactly (0 iff bit-identical; NaN if shapes/dtypes differ or a NaN appears)."""
+    if tuple(a.shape) != tuple(b.shape) or a.dtype != b.dtype:
+        return float("nan")
+    return float((a.double() - b.double()).abs().max())
+
+
+def _reference(case: Dict[str, Any], seed: int, spg_on: bool = True) -> torch.Tensor:
+    """verify.reference.sample for the (no-hint) case with SPG on or off (float64)."""
+    from verify import reference as ref
+
+    scale, kernel, start, stop = SETTINGS[tuple(case["flags"])]
+    base = ref.betas_for("cosine", 1000)
+    if case["kind"] == "args":
+        betas, tmap = base, None
+    else:
+        n = int(case["kind"].split("-")[0][len("ddim") :])
+        betas, tmap = ref.respace(base, range(0, 1000, 1000 // n))
+    eps = case["kind"].endswith("-eps")
+    model, _ = _model(case)
+    kwargs = _kwargs(case)
+    torch.manual_seed(seed)
+    return ref.sample(
+        model,
+        (len(case["lengths"]), NFEATS, 1, T),
+        betas,
+        tmap,
+        method="ddpm",
+        var="large" if eps else "small",
+        pred="eps" if eps else "x0",
+        model_kwargs=kwargs,
+        spg=dict(
+            scale=scale if spg_on else 0.0,
+            kernel=kernel,
+            start=start,
+            stop=stop,
+            dim=-1,
+            mask=kwargs["y"]["mask"],
+        ),
+    )
+
+
+def _expected_steps(case: Dict[str, Any], diffusion, spg_on: bool) -> Dict[int, int]:
+    """Inner-model calls per original timestep: 1 (2 with CFG) per step, twice that on guided steps."""
+    from verify import reference as ref
+
+    _, _, start, stop = SETTINGS[tuple(case["flags"])]
+    n = diffusion.num_timesteps
+    tmap = getattr(diffusion, "timestep_map", list(range(n)))
+    k = 2 if case["cfg"] else 1
+    run = n if case.get("steps") is None else case["steps"]
+    return {
+        int(tmap[n - 1 - i]): k
+        * (1 + int(spg_on and ref.guided_step(i, n, start, stop)))
+        for i in range(run)
+    }
+
+
+def _calls_err(steps: List[int], want: Dict[int, int]) -> int:
+    """sum over timesteps of |calls seen - calls wanted|."""
+    seen = {}  # type: Dict[int, int]
+    for ts in steps:
+        seen[ts] = seen.get(ts, 0) + 1
+    return sum(abs(seen.get(t, 0) - want.get(t, 0)) for t in set(seen) | set(want))
+
+
+def _patched(tree: str, work: str, model_path: str) -> List[Row]:
+    """Compare the patched OmniControl with the unpatched run, the adapter and the reference; check the CLI."""
+    import spg_core
+
+    base = torch.load(os.path.join(work, "omnicontrol_base.pt"))
+    rows = [_vendored_row(tree, spg_core)]
+    hinted = [c for c in CASES if c["model"] == "cmdm"]
+    off_diff = off_calls = on_calls = adapter_diff = adapter_calls = 0.0
+    ref_err = {LOOP_TOL: 0.0, LOOP_TOL_1000: 0.0}
+    adapter_ref = dict(ref_err)
+    ref_names = {LOOP_TOL: [], LOOP_TOL_1000: []}  # type: Dict[float, List[str]]
+    drift = f64 = 0.0
+    hint_err = guide_err = 0
+    changed = 0
+    for i, case in enumerate(CASES):
+        got = base[case["name"]]
+        d_off = _diffusion(case, model_path, [])
+        off = _summary(_sample(d_off, case, _seed(i)))
+        for key in ("out", "xstart"):
+            off_diff = max(off_diff, _diff(off[key], got["off"][key]))
+        off_calls += abs(len(off["steps"]) - len(got["off"]["steps"]))
+        off_calls += _calls_err(off["steps"], _expected_steps(case, d_off, False))
+
+        d_on = _diffusion(case, model_path, case["flags"])
+        run = _sample(d_on, case, _seed(i))
+        on = _summary(run)
+        on_calls += _calls_err(on["steps"], _expected_steps(case, d_on, True))
+        for key in ("out", "xstart"):
+            adapter_diff = max(adapter_diff, _diff(on[key], got["adapter"][key]))
+        adapter_calls += abs(len(on["steps"]) - len(got["adapter"]["steps"]))
+        adapter_calls += abs(on["hint_calls"] - got["adapter"]["hint_calls"])
+        if case["model"] == "cmdm":
+            hint_err += _hint_err(run[2], run[5], run[3], case["cfg"])
+            ran = case.get("steps") or d_on.num_timesteps
+            guide_err += abs(on["guides"] - ran) + abs(off["guides"] - ran)
+            guide_err += abs(got["adapter"]["guides"] - ran)
+            changed += int(torch.equal(on["out"], off["out"]))
+        else:
+            tol = case.get("tol", LOOP_TOL)
+            ref = _reference(case, _seed(i))
+            ref_err[tol] = max(ref_err[tol], _err(on["out"], ref))
+            adapter_ref[tol] = max(adapter_ref[tol], _err(got["adapter"]["out"], ref))
+            ref_names[tol].append(case["name"])
+            with _float64():
+                on64 = _sample(d_on, case, _seed(i))[0]
+            f64 = max(f64, _err(on64, ref))
+            if tol == LOOP_TOL_1000:
+                drift = max(drift, _err(off["out"], _reference(case, _seed(i), False)))
+
+    n = len(CASES)
+    ref_rows = [
+        Row(
+            "SPG on, no hint: patched loop run in float64 vs reference (all %d)"
+            % len(ref_names[LOOP_TOL_1000] + ref_names[LOOP_TOL]),
+            len(ref_names[LOOP_TOL_1000] + ref_names[LOOP_TOL]),
+            f64,
+            F64_TOL,
+        )
+    ]
+    for tol in (LOOP_TOL, LOOP_TOL_1000):
+        names = ", ".join(ref_names[tol])
+        ref_rows.append(
+            Row(
+                "SPG on, no hint: patched vs reference (%s)" % names,
+                len(ref_names[tol]),
+                ref_err[tol],
+                tol,
+            )
+        )
+        ref_rows.append(
+            Row(
+                "adapter on unpatched vs reference (%s)" % names,
+                len(ref_names[tol]),
+                adapter_ref[tol],
+                tol,
+            )
+        )
+    ref_rows.append(
+        Row(
+            "SPG off: patched vs reference (%s; float32 drift)"
+            % ", ".join(ref_names[LOOP_TOL_1000]),
+            len(ref_names[LOOP_TOL_1000]),
+            drift,
+            LOOP_TOL_1000,
+        )
+    )
+    rows += [
+        Row(
+            "SPG off: patched p_sample_loop bit-identical to unpatched",
+            n,
+            off_diff,
+            0.0,
+        ),
+        Row("SPG off: same model calls as unpatched", n, off_calls, 0.0),
+    ]
+    rows += ref_rows
+    rows += [
+        Row(
+            "SPG on: +1 model call per guided step (CFG: +2), 0 unguided",
+            n,
+            on_calls,
+            0.0,
+        ),
+        Row(
+            "adapter on unpatched == patched, with and without hint (bit-identical)",
+            n,
+            adapter_diff,
+            0.0,
+        ),
+        Row(
+            "adapter on unpatched: same model and ControlNet calls as patched",
+            n,
+            adapter_calls,
+            0.0,
+        ),
+        Row(
+            "hint: every call (main, weak, CFG uncond) gets hint+text, runs ControlNet",
+            len(hinted),
+            hint_err,
+            0.0,
+        ),
+        Row(
+            "hint: spatial guide() once per step after SPG (patch, adapter, off)",
+            len(hinted),
+            guide_err,
+            0.0,
+        ),
+        Row("hint: SPG on changes the sample", len(hinted), changed, 0.0),
+        _host_read_row(base, model_path),
+    ]
+    rows += _cli_rows(work, model_path)
+    return rows
+
+
+@contextlib.contextmanager
+def _float64():
+    """Run OmniControl's sampling in float64 with the same random numbers (float32 draws, widened).
+
+    The sampler pins float32 in two places: ``_extract_into_tensor`` casts its coefficients
+    with ``.float()``, and ``torch.randn`` / ``randn_like`` draw in the sample's dtype. Inside
+    the block the first keeps float64 (the same function without the cast), the draws are made
+    in float32 and widened (as the reference draws them), and the default dtype is float64
+    (x_T). Draws with an explicit generator (the mock's weights) are left alone.
+    """
+    from diffusion import gaussian_diffusion as gd
+
+    extract, randn, randn_like = gd._extract_into_tensor, torch.randn, torch.randn_like
+    dtype = torch.get_default_dtype()
+
+    def extract64(arr, timesteps, broadcast_shape):
+        res = torch.from_numpy(arr).to(device=timesteps.device)[timesteps]
+        while len(res.shape) < len(broadcast_shape):
+            res = res[..., None]
+        return res.expand(broadcast_shape)
+
+    def randn32(*size, **kw):
+        if kw.get("generator") is not None:
+            return randn(*size, **kw)
+        want = kw.pop("dtype", None) or torch.get_default_dtype()
+        return randn(*size, dtype=torch.float32, **kw).to(want)
+
+    def randn_like32(x, **kw):
+        return randn(x.shape, dtype=torch.float32, device=x.device).to(x.dtype)
+
+    gd._extract_into_tensor, torch.randn, torch.randn_like = (
+        extract64,
+        randn32,
+        randn_like32,
+    )
+    torch.set_default_dtype(torch.float64)
+    try:
+        yield
+    finally:
+        gd._extract_into_tensor, torch.randn, torch.randn_like = (
+            extract,
+            randn,
+            randn_like,
+        )
+        torch.set_default_dtype(dtype)
+
+
+def _vendored_row(tree: str, spg_core) -> Row:
+    """The patched tree's spg_core.py is the project's, and the one the patched code imports; upstream code from TREE."""
+    import diffusion.gaussian_diffusion as gd
+
+    root = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+    with open(os.path.join(tree, "spg_core.py"), "rb") as f:
+        a = f.read()
+    with open(os.path.join(root, "spg_core.py"), "rb") as f:
+        b = f.read()
+    tree = os.path.realpath(tree)
+    used = os.path.realpath(spg_core.__file__) == os.path.join(tree, "spg_core.py")
+    upstream = os.path.realpath(gd.__file__).startswith(tree + os.sep)
+    return Row(
+        "patched tree imports its spg_core.py == project's",
+        1,
+        float(a != b or not used or not upstream),
+        0.0,
+    )
+
+
+def _host_read_row(base: Dict[str, Any], model_path: str) -> Row:
+    """Host reads of tensors in one loop: patched with SPG on at the default interval == unpatched."""
+    case = CASES[HOST_READ_CASE]
+    reads = _host_reads(_diffusion(case, model_path, case["flags"]), case, 0)
+    err = abs(reads - base["host_reads_off"])
+    err += abs(base["host_reads_adapter"] - base["host_reads_off"])
+    return Row(
+        "SPG on, default interval: no extra host read (patch, adapter)", 2, err, 0.0
+    )
+
+
+# ---------------------------------------------------------------- CLI
+
+
+def _settings_of(obj) -> Tuple[Any, ...]:
+    return (obj.spg_scale, obj.spg_kernel, obj.spg_start, obj.spg_stop)
+
+
+def _cli_rows(work: str, model_path: str) -> List[Row]:
+    """Flags through OmniControl's parser_util into create_gaussian_diffusion; bad values; absent = off."""
+    import argparse
+
+    from utils import parser_util
+    from utils.model_util import create_gaussian_diffusion
+
+    good = [
+        ("generate_args", [], (0.0, 5, 0.0, 1.0)),
+        (
+            "generate_args",
+            PRESET_SPATIAL + ["--cond_mode", "only_spatial"],
+            (0.1, 3, 0.0, 1.0),
+        ),
+        ("generate_args", PRESET_TEXT + ["--text_prompt", ""], (0.2, 3, 0.0, 1.0)),
+        ("generate_args", PRESET_TEXT + ["--spg_kernel", "5"], (0.2, 5, 0.0, 1.0)),
+        ("generate_args", PRESET_SPATIAL + ["--spg_scale", "0"], (0.0, 3, 0.0, 1.0)),
+        ("generate_args", INTERVAL, (0.5, 7, 0.2, 0.6)),
+        ("evaluation_parser", [], (0.0, 5, 0.0, 1.0)),
+        (
+            "evaluation_parser",
+            PRESET_SPATIAL + ["--control_joint", "0", "--density", "100"],
+            (0.1, 3, 0.0, 1.0),
+        ),
+        (
+            "evaluation_parser",
+            ["--spg_scale", "0.25", "--spg_stop", "0.5"],
+            (0.25, 5, 0.0, 0.5),
+        ),
+    ]
+    bad_good = 0
+    for parser, flags, want in good:
+        try:
+            args = _parse(parser, model_path, flags)
+            d = create_gaussian_diffusion(args)
+            ok = (
+                _settings_of(args) == want
+                and _settings_of(d) == want
+                and d.num_timesteps == 1000
+            )
+        except BaseException as e:  # SystemExit too
+            sys.stderr.write("%s %s: %r\n" % (parser, flags, e))
+            ok = False
+        if not ok:
+            sys.stderr.write("flags %s %s did not give %s\n" % (parser, flags, want))
+        bad_good += int(not ok)
+
+    bad = [
+        ("generate_args", ["--spg_kernel", "4"], "--spg_kernel"),
+        ("generate_args", ["--spg_stop", "-0.5"], "--spg_stop"),
+        (
+            "evaluation_parser",
+            ["--spg_start", "0.8", "--spg_stop", "0.3"],
+            "--spg_start",
+        ),
+        ("generate_args", ["--spg_scale", "nan"], "--spg_scale"),
+        ("evaluation_parser", ["--spg_kernel", "0"], "--spg_kernel"),
+        ("evaluation_parser", ["--spg_kernel", "4.5"], "--spg_kernel"),
+        ("generate_args", ["--spg_preset", "mdm-humanml3d"], "--spg_preset"),
+    ]
+    bad_err = 0
+    for parser, flags, name in bad:
+        err = io.StringIO()
+        code = None
+        try:
+            with contextlib.redirect_stderr(err):
+                _parse(parser, model_path, flags)
+        except SystemExit as e:
+            code = e.code
+        ok = code == 2 and name in err.getvalue()
+        if not ok:
+            sys.stderr.write(
+                "bad flags %s %s: exit %r, %r\n" % (parser, flags, code, err.getvalue())
+            )
+        bad_err += int(not ok)
+
+    # Absent settings: training args, an old args.json loaded as a namespace.
+    absent = 0
+    with _argv(["train", "--save_dir", os.path.join(work, "train")]):
+        train = parser_util.train_args()
+    with open(os.path.join(os.path.dirname(model_path), "args.json")) as f:
+        old = argparse.Namespace(**json.load(f))
+    for args in (train, old):
+        absent += int(
+            _settings_of(create_gaussian_diffusion(args)) != (0.0, 5, 0.0, 1.0)
+        )
+
+    # Bad keyword arguments of the patched GaussianDiffusion name the argument.
+    kw_err = 0
+    for kw, name in (
+        (dict(spg_kernel=4), "spg_kernel"),
+        (dict(spg_stop=1.5), "spg_stop"),
+        (dict(spg_scale=float("inf")), "spg_scale"),
+        (dict(spg_start=0.7, spg_stop=0.2), "spg_start"),
+    ):
+        try:
+            _diffusion_kw(kw)
+            kw_err += 1
+        except ValueError as e:
+            kw_err += int(name not in str(e))
+    return [
+        Row(
+            "flags parse (generate_args, evaluation_parser) and reach the diffusion",
+            len(good),
+            bad_good,
+            0.0,
+        ),
+        Row("bad SPG flags: parser error naming the flag", len(bad), bad_err, 0.0),
+        Row("absent SPG args (train args, old args.json): off", 2, absent, 0.0),
+        Row("bad spg_* kwargs: ValueError naming the argument", 4, kw_err, 0.0),
+    ]
+
+
+def _diffusion_kw(kw: Dict[str, Any]):
+    """OmniControl's SpacedDiffusion (1000 -> 4 steps, cosine, x0) with extra keyword arguments."""
+    from diffusion import gaussian_diffusion as gd
+    from diffusion.respace import SpacedDiffusion, space_timesteps
+
+    return SpacedDiffusion(
+        use_timesteps=space_timesteps(1000, "ddim4"),
+        betas=gd.get_named_beta_schedule("cosine", 1000),
+        model_mean_type=gd.ModelMeanType.START_X,
+        model_var_type=gd.ModelVarType.FIXED_SMALL,
+        loss_type=gd.LossType.MSE,
+        **kw,
+    )
