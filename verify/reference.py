@@ -273,7 +273,7 @@ def sample(
     rescale_timesteps: bool = False,
     step_noise: bool = True,
     progress: Any = None,
-    original_num_steps: Optional[int] = None
+    original_num_steps: Optional[int] = None,
 ) -> torch.Tensor:
     """Reference DDPM (fixed small/large variance) or DDIM (eta=0) sampler with optional SPG; returns x_0, float64 [shape]."""
     if method not in ("ddpm", "ddim"):
