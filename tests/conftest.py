@@ -1,9 +1,11 @@
-"""Shared test setup: the project root on sys.path, and one torch thread (tiny tensors, shared machine)."""
+"""Shared test setup: the project root and tests/ (for _util) on sys.path, and one torch thread."""
 
 import os
 import sys
 
 import torch
 
-sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+HERE = os.path.dirname(os.path.abspath(__file__))
+sys.path.insert(0, os.path.dirname(HERE))
+sys.path.insert(0, HERE)
 torch.set_num_threads(1)

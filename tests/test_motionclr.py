@@ -8,22 +8,16 @@ a small DDIM scheduler with the diffusers attributes the hook reads (``alphas_cu
 """
 
 import argparse
-import os
 import sys
 import types
 
 import pytest
 import torch
 
+import _util
 import spg_core
 from adapters import motionclr as adapter
-from patches import refresh
-from verify.upstream import PINS
 from verify.upstream import motionclr as mc
-
-ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-PATCH = os.path.join(ROOT, "patches", "motionclr.patch")
-
 
 # ---------------------------------------------------------------- stand-ins
 
@@ -306,46 +300,17 @@ def test_adapter_keeps_attention_counters_as_without_spg(unet):
 # ---------------------------------------------------------------- the patch text
 
 
-def _patch() -> bytes:
-    with open(PATCH, "rb") as f:
-        return f.read()
-
-
 def _added(path: str) -> str:
-    for section in refresh.split_sections(_patch())[1]:
-        if refresh.section_path(section) == path:
-            lines = section.decode().splitlines()
-            return "\n".join(l[1:] for l in lines if l.startswith("+"))
-    raise AssertionError("no diff of %s" % path)
-
-
-def test_patch_header_names_repo_and_pinned_commit():
-    header = refresh.split_sections(_patch())[0].decode()
-    repo, commit = PINS["motionclr"]
-    assert "Repository: %s" % repo in header
-    assert "Commit:     %s" % commit in header
-
-
-def test_patch_vendors_spg_core_byte_identical():
-    with open(os.path.join(ROOT, "spg_core.py"), "rb") as f:
-        assert refresh.vendored(_patch()) == f.read()
+    return _util.added("motionclr", path)
 
 
 def test_patch_touches_only_the_expected_files():
-    paths = {refresh.section_path(s) for s in refresh.split_sections(_patch())[1]}
-    assert paths == {
+    assert _util.touched("motionclr") == {
         "spg_core.py",
         "models/gaussian_diffusion.py",
         "options/generate_options.py",
         "options/evaluate_options.py",
     }
-
-
-def test_patch_added_lines_have_no_trailing_whitespace_or_tabs():
-    for line in _patch().decode().splitlines():
-        if line.startswith("+") and not line.startswith("+++"):
-            assert line == line.rstrip(), line
-            assert "\t" not in line, line
 
 
 def test_patch_hook_reads_opt_and_guides_in_x0_space():

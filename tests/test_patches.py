@@ -1,4 +1,4 @@
-"""Every patches/*.patch: pinned-commit header, byte-identical vendored spg_core.py, the refresh tool.
+"""Every patches/*.patch: pinned-commit header, byte-identical vendored spg_core.py, clean added lines, the refresh tool.
 
 With ``SPG_UPSTREAM_<NAME>`` pointing at a checkout of the pinned commit, each patch must
 also pass ``git apply --check`` (no fuzz, no whitespace warning) on a copy of it.
@@ -47,7 +47,8 @@ def test_header_names_the_pinned_repository_and_commit(path):
     repo, commit = upstream.PINS[name]
     header = refresh.split_sections(_read(path))[0].decode("utf-8")
     assert header.strip(), "%s has no header above the first diff" % path
-    assert repo in header and commit in header
+    assert "Repository: %s" % repo in header
+    assert "Commit:     %s" % commit in header
     assert "\n--- " not in header and "\n+++ " not in header  # git apply ignores it
 
 
@@ -60,10 +61,11 @@ def test_vendored_section_is_a_new_file_at_the_root(path):
 
 
 @pytest.mark.parametrize("path", PATCHES, ids=NAMES)
-def test_added_lines_have_no_trailing_whitespace(path):
+def test_added_lines_have_no_trailing_whitespace_or_tabs(path):
     for line in _read(path).decode("utf-8").splitlines():
         if line.startswith("+") and not line.startswith("+++ "):
             assert line == line.rstrip(), "%s: %r" % (path, line)
+            assert "\t" not in line, "%s: %r" % (path, line)
 
 
 def _git_diff_of_new_file(tmp_path, content: bytes) -> bytes:

@@ -7,54 +7,28 @@ pinned commit. The others need no checkout.
 """
 
 import argparse
-import os
 import re
 
 import pytest
 import torch
 
+import _util
 import spg_core
+from _util import PYTHON
 from adapters import gmd as adapter
-from patches import refresh
 from verify import reference as ref
 from verify.minidiffusion import MiniDiffusion
 from verify.mocks import MockDenoiser, make_mask
-from verify.upstream import PINS
 
-ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-PATCH = os.path.join(ROOT, "patches", "gmd.patch")
-CHECKOUT = os.environ.get("SPG_UPSTREAM_GMD")
-PYTHON = os.environ.get("SPG_UPSTREAM_PYTHON") or None
-
-needs_checkout = pytest.mark.skipif(
-    not CHECKOUT,
-    reason="set SPG_UPSTREAM_GMD to a checkout of %s at %s" % PINS["gmd"],
-)
-
-
-def _patch() -> bytes:
-    with open(PATCH, "rb") as f:
-        return f.read()
+CHECKOUT = _util.checkout("gmd")
+needs_checkout = _util.needs_checkout("gmd")
 
 
 # ---------------------------------------------------------------- the patch text
 
 
-def test_patch_header_names_repo_and_pinned_commit():
-    header = refresh.split_sections(_patch())[0].decode()
-    repo, commit = PINS["gmd"]
-    assert "Repository: %s" % repo in header
-    assert "Commit:     %s" % commit in header
-
-
-def test_patch_vendors_spg_core_byte_identical():
-    with open(os.path.join(ROOT, "spg_core.py"), "rb") as f:
-        assert refresh.vendored(_patch()) == f.read()
-
-
 def test_patch_touches_only_the_expected_files():
-    paths = {refresh.section_path(s) for s in refresh.split_sections(_patch())[1]}
-    assert paths == {
+    assert _util.touched("gmd") == {
         "spg_core.py",
         "diffusion/gaussian_diffusion.py",
         "utils/parser_util.py",
@@ -65,15 +39,12 @@ def test_patch_touches_only_the_expected_files():
     }
 
 
-def test_patch_added_lines_have_no_trailing_whitespace_or_tabs():
-    for line in _patch().decode().splitlines():
-        if line.startswith("+") and not line.startswith("+++"):
-            assert line == line.rstrip(), line
-            assert "\t" not in line, line
-
-
 def test_patch_hook_runs_weak_call_in_autocast_without_grad():
-    added = [l[1:] for l in _patch().decode().splitlines() if l.startswith("+")]
+    added = [
+        l[1:]
+        for l in _util.read_patch("gmd").decode().splitlines()
+        if l.startswith("+")
+    ]
     text = "\n".join(added)
     hook = text[text.index("def spg_guide") :]
     hook = hook[: hook.index("return pred_xstart")]
@@ -189,26 +160,26 @@ def rows():
 
 @needs_checkout
 def test_upstream_gmd_all_rows_pass(rows):
-    failed = [r for r in rows if not r.ok]
-    assert rows and not failed, failed
+    _util.assert_all_pass(rows)
 
 
 @needs_checkout
 def test_upstream_gmd_covers_the_required_checks(rows):
-    names = " | ".join(r.check for r in rows)
-    for part in [
-        "patch applies",
-        "SPG off: patched loops bit-identical",
-        "SPG off: same model calls",
-        "motion p_sample_loop vs reference",
-        "motion ddim_sample_loop vs reference",
-        "traj p_sample_loop vs reference",
-        "traj ddim_sample_loop vs reference",
-        "adapter on unpatched == patched",
-        "weak term detached",
-        "autocast",
-        "flags parse",
-        "two stages",
-        "bad SPG flags",
-    ]:
-        assert part in names, part
+    _util.assert_covers(
+        rows,
+        [
+            "patch applies",
+            "SPG off: patched loops bit-identical",
+            "SPG off: same model calls",
+            "motion p_sample_loop vs reference",
+            "motion ddim_sample_loop vs reference",
+            "traj p_sample_loop vs reference",
+            "traj ddim_sample_loop vs reference",
+            "adapter on unpatched == patched",
+            "weak term detached",
+            "autocast",
+            "flags parse",
+            "two stages",
+            "bad SPG flags",
+        ],
+    )

@@ -7,73 +7,41 @@ interpreter) and the bad-input cases on throwaway clones of PATH; they skip unle
 commit. The tests of the patch text and of the refusals that need no checkout always run.
 """
 
-import hashlib
 import os
 import subprocess
 import sys
 
 import pytest
 
+import _util
+from _util import PYTHON, ROOT, git, snapshot
 from patches import refresh
 from verify import upstream
 from verify.table import Row
 
-ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-PATCH = os.path.join(ROOT, "patches", "mdm.patch")
-CHECKOUT = os.environ.get("SPG_UPSTREAM_MDM")
-PYTHON = os.environ.get("SPG_UPSTREAM_PYTHON") or None
+PATCH = _util.patch_path("mdm")
+CHECKOUT = _util.checkout("mdm")
 REPO, COMMIT = upstream.PINS["mdm"]
-
-needs_checkout = pytest.mark.skipif(
-    not CHECKOUT,
-    reason="set SPG_UPSTREAM_MDM to a checkout of %s at %s" % (REPO, COMMIT),
-)
+needs_checkout = _util.needs_checkout("mdm")
 
 
 def _patch() -> str:
-    with open(PATCH, "rb") as f:
-        return f.read().decode("utf-8")
+    return _util.read_patch("mdm").decode("utf-8")
 
 
 def _section(path: str) -> str:
-    for s in refresh.split_sections(_patch().encode())[1]:
-        if refresh.section_path(s) == path:
-            return s.decode("utf-8")
-    raise AssertionError("the patch does not touch %s" % path)
+    return _util.section("mdm", path)
 
 
 def _added(path: str) -> str:
-    return "\n".join(
-        l[1:]
-        for l in _section(path).splitlines()
-        if l.startswith("+") and not l.startswith("+++")
-    )
-
-
-def _git(*args, cwd):
-    return subprocess.run(
-        ["git"] + list(args),
-        cwd=cwd,
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        universal_newlines=True,
-    )
+    return _util.added("mdm", path)
 
 
 # ---------------------------------------------------------------- the patch text
 
 
-def test_patch_header_names_repo_and_pinned_commit():
-    header = refresh.split_sections(_patch().encode())[0].decode()
-    assert "Repository: %s" % REPO in header
-    assert "Commit:     %s" % COMMIT in header
-
-
 def test_patch_touches_only_the_expected_files():
-    paths = {
-        refresh.section_path(s) for s in refresh.split_sections(_patch().encode())[1]
-    }
-    assert paths == {
+    assert _util.touched("mdm") == {
         "spg_core.py",
         "diffusion/gaussian_diffusion.py",
         "utils/parser_util.py",
@@ -102,24 +70,11 @@ def test_header_has_no_diff_like_lines():
 
 
 def test_hook_sits_after_the_model_call_and_before_inpainting():
-    s = _section("diffusion/gaussian_diffusion.py")
-    call = s.index(" model_output = model(x, self._scale_timesteps(t), **model_kwargs)")
-    hook = s.index("+            model_output = self.spg_guide(")
-    inpaint = s.index(" if 'inpainting_mask' in model_kwargs['y'].keys()")
-    assert call < hook < inpaint
+    _util.assert_hook_after_model_call_before_inpainting("mdm")
 
 
 def test_hook_uses_the_spaced_t_no_grad_and_the_mask():
-    added = _added("diffusion/gaussian_diffusion.py")
-    guide = added[added.index("def spg_guide") :]
-    assert "with th.no_grad():" in guide
-    assert "_extract_into_tensor(self.alphas_cumprod, t, x.shape)" in guide
-    assert "mask=model_kwargs['y'].get('mask')" in guide
-    assert "_predict_eps_from_xstart" in guide and "_predict_xstart_from_eps" in guide
-    # t is read on the host only behind the interval test
-    read = guide.index("int(t[0])")
-    assert 0 <= guide.find("if (self.spg_start, self.spg_stop) != (0., 1.):") < read
-    assert guide.count("int(t[0])") == 1
+    _util.assert_guide_uses_spaced_t_no_grad_and_mask("mdm")
 
 
 def test_flags_go_to_sampling_and_evaluation_options_not_diffusion():
@@ -140,14 +95,7 @@ def test_flags_go_to_sampling_and_evaluation_options_not_diffusion():
 
 
 def test_create_gaussian_diffusion_treats_absent_settings_as_off():
-    added = _added("utils/model_util.py")
-    for key, default in [
-        ("scale", "0."),
-        ("kernel", "5"),
-        ("start", "0."),
-        ("stop", "1."),
-    ]:
-        assert "spg_%s=getattr(args, 'spg_%s', %s)" % (key, key, default) in added
+    _util.assert_absent_settings_off("mdm")
 
 
 def test_entry_points_record_the_settings():
@@ -265,55 +213,37 @@ def test_stubs_stand_in_but_refuse_to_run():
 # ---------------------------------------------------------------- with a checkout
 
 
-def _snapshot(path: str):
-    """HEAD, full status (untracked too) and a hash of every path, size and mtime outside .git."""
-    h = hashlib.sha1()
-    for d, dirs, files in os.walk(path):
-        dirs[:] = sorted(x for x in dirs if x != ".git")
-        for f in sorted(files) + dirs:
-            st = os.lstat(os.path.join(d, f))
-            h.update(
-                (
-                    "%s %d %d\n" % (os.path.join(d, f), st.st_size, st.st_mtime_ns)
-                ).encode()
-            )
-    head = _git("rev-parse", "HEAD", cwd=path).stdout
-    status = _git("status", "--porcelain", "--untracked-files=all", cwd=path).stdout
-    return head, status, h.hexdigest()
-
-
 @pytest.fixture(scope="module")
 def verified():
-    before = _snapshot(CHECKOUT)
+    before = snapshot(CHECKOUT)
     rows = upstream.run("mdm", CHECKOUT, python=PYTHON)
-    return rows, before, _snapshot(CHECKOUT)
+    return rows, before, snapshot(CHECKOUT)
 
 
 @needs_checkout
 def test_upstream_mdm_all_rows_pass(verified):
-    rows = verified[0]
-    failed = [r for r in rows if not r.ok]
-    assert rows and not failed, failed
+    _util.assert_all_pass(verified[0])
 
 
 @needs_checkout
 def test_upstream_mdm_covers_the_required_checks(verified):
-    names = " | ".join(r.check for r in verified[0])
-    for part in [
-        "patch applies",
-        "SPG off: patched loops bit-identical to unpatched",
-        "SPG off: same model calls as unpatched",
-        "p_sample_loop (float64 run) vs reference",
-        "ddim_sample_loop (float64 run) vs reference",
-        "loops (float32) vs reference",
-        "+1 model call per guided step",
-        "adapter on unpatched == patched",
-        "no extra host read",
-        "flags parse",
-        "bad SPG flags",
-        "absent SPG args",
-    ]:
-        assert part in names, part
+    _util.assert_covers(
+        verified[0],
+        [
+            "patch applies",
+            "SPG off: patched loops bit-identical to unpatched",
+            "SPG off: same model calls as unpatched",
+            "p_sample_loop (float64 run) vs reference",
+            "ddim_sample_loop (float64 run) vs reference",
+            "loops (float32) vs reference",
+            "+1 model call per guided step",
+            "adapter on unpatched == patched",
+            "no extra host read",
+            "flags parse",
+            "bad SPG flags",
+            "absent SPG args",
+        ],
+    )
 
 
 @needs_checkout
@@ -326,17 +256,17 @@ def clone(tmp_path):
     """A throwaway clone of the checkout at the pin (objects shared, files copied), clean."""
     dst = str(tmp_path / "mdm")
     assert (
-        _git(
+        git(
             "clone", "-q", "--shared", "--no-checkout", CHECKOUT, dst, cwd=str(tmp_path)
         ).returncode
         == 0
     )
-    assert _git("reset", "-q", COMMIT, cwd=dst).returncode == 0
+    assert git("reset", "-q", COMMIT, cwd=dst).returncode == 0
     upstream._copy_tracked(os.path.realpath(CHECKOUT), dst)
     # files the checkout leaves out (a sparse checkout) stay out here too
     missing = [
         l[3:]
-        for l in _git(
+        for l in git(
             "status", "--porcelain", "--untracked-files=no", cwd=dst
         ).stdout.splitlines()
         if l.startswith(" D ")
@@ -349,17 +279,17 @@ def clone(tmp_path):
             stderr=subprocess.PIPE,
         )
         assert p.returncode == 0, p.stderr
-    assert _git("status", "--porcelain", "--untracked-files=no", cwd=dst).stdout == ""
+    assert git("status", "--porcelain", "--untracked-files=no", cwd=dst).stdout == ""
     return dst
 
 
 def _refused(path: str, match: str):
-    before = _snapshot(path) if os.path.exists(path) else None
+    before = snapshot(path) if os.path.exists(path) else None
     with pytest.raises(upstream.UpstreamError, match=match) as e:
         upstream.run("mdm", path)
     assert "mdm" in str(e.value)
     if before is not None:
-        assert _snapshot(path) == before
+        assert snapshot(path) == before
 
 
 @needs_checkout
@@ -392,7 +322,7 @@ def test_bad_input_dirty_tree(clone):
 
 @needs_checkout
 def test_bad_input_already_patched(clone):
-    assert _git("apply", PATCH, cwd=clone).returncode == 0
+    assert git("apply", PATCH, cwd=clone).returncode == 0
     _refused(clone, "already patched")
 
 

@@ -5,19 +5,13 @@ SPG_UPSTREAM_PYTHON optionally picks the children's interpreter (e.g. Python 3.1
 torch 1.12.1, MotionCLR's own environment). The children need diffusers and einops.
 """
 
-import os
-
 import pytest
 
-from verify.upstream import PINS
+import _util
+from _util import PYTHON
 
-CHECKOUT = os.environ.get("SPG_UPSTREAM_MOTIONCLR")
-PYTHON = os.environ.get("SPG_UPSTREAM_PYTHON") or None
-
-pytestmark = pytest.mark.skipif(
-    not CHECKOUT,
-    reason="set SPG_UPSTREAM_MOTIONCLR to a checkout of %s at %s" % PINS["motionclr"],
-)
+CHECKOUT = _util.checkout("motionclr")
+pytestmark = _util.needs_checkout("motionclr")
 
 
 @pytest.fixture(scope="module")
@@ -28,32 +22,32 @@ def rows():
 
 
 def test_upstream_motionclr_all_rows_pass(rows):
-    failed = [r for r in rows if not r.ok]
-    assert rows and not failed, failed
+    _util.assert_all_pass(rows)
 
 
 def test_upstream_motionclr_covers_the_required_checks(rows):
-    names = " | ".join(r.check for r in rows)
-    for part in [
-        "patch applies",
-        "SPG off = upstream, bit-identical",
-        "SPG off: same model calls",
-        "SPG on = reference (rel.), DDPM",
-        "SPG on = reference (rel.), DDIM",
-        "SPG on = reference (rel.), DPM-Solver++",
-        "prediction_type sample",
-        "prediction_type epsilon",
-        "prediction_type v_prediction",
-        "step interval",
-        "2 batched calls a step",
-        "real MotionCLR net",
-        "float16",
-        "adapter (unpatched upstream) = patch",
-        "attention counters after every step: SPG on = off [patch]",
-        "attention counters after every step: SPG on = off [adapter]",
-        "see the counter SELF_ATTN",
-        "see the counter MONITOR_ATTN",
-        "attention maps drawn",
-        "flags --spg_*",
-    ]:
-        assert part in names, part
+    _util.assert_covers(
+        rows,
+        [
+            "patch applies",
+            "SPG off = upstream, bit-identical",
+            "SPG off: same model calls",
+            "SPG on = reference (rel.), DDPM",
+            "SPG on = reference (rel.), DDIM",
+            "SPG on = reference (rel.), DPM-Solver++",
+            "prediction_type sample",
+            "prediction_type epsilon",
+            "prediction_type v_prediction",
+            "step interval",
+            "2 batched calls a step",
+            "real MotionCLR net",
+            "float16",
+            "adapter (unpatched upstream) = patch",
+            "attention counters after every step: SPG on = off [patch]",
+            "attention counters after every step: SPG on = off [adapter]",
+            "see the counter SELF_ATTN",
+            "see the counter MONITOR_ATTN",
+            "attention maps drawn",
+            "flags --spg_*",
+        ],
+    )

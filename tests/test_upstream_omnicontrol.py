@@ -9,66 +9,37 @@ The tests of the patch text and of the adapter need no checkout and always run.
 
 import argparse
 import ast
-import hashlib
-import os
-import subprocess
 import sys
 
 import pytest
 
+import _util
 import spg_core
-from patches import refresh
+from _util import PYTHON, snapshot
 from verify import upstream
 
-ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-PATCH = os.path.join(ROOT, "patches", "omnicontrol.patch")
-CHECKOUT = os.environ.get("SPG_UPSTREAM_OMNICONTROL")
-PYTHON = os.environ.get("SPG_UPSTREAM_PYTHON") or None
-REPO, COMMIT = upstream.PINS["omnicontrol"]
+CHECKOUT = _util.checkout("omnicontrol")
 OMNI_PRESETS = ["omnicontrol-spatial", "omnicontrol-spatial-prompt"]
-
-needs_checkout = pytest.mark.skipif(
-    not CHECKOUT,
-    reason="set SPG_UPSTREAM_OMNICONTROL to a checkout of %s at %s" % (REPO, COMMIT),
-)
-
-
-def _patch() -> bytes:
-    with open(PATCH, "rb") as f:
-        return f.read()
+needs_checkout = _util.needs_checkout("omnicontrol")
 
 
 def _section(path: str) -> str:
-    for s in refresh.split_sections(_patch())[1]:
-        if refresh.section_path(s) == path:
-            return s.decode("utf-8")
-    raise AssertionError("the patch does not touch %s" % path)
+    return _util.section("omnicontrol", path)
 
 
 def _lines(path: str, sign: str):
-    return [
-        l[1:]
-        for l in _section(path).splitlines()
-        if l.startswith(sign) and not l.startswith(sign * 3 + " ")
-    ]
+    return _util.lines("omnicontrol", path, sign)
 
 
 def _added(path: str) -> str:
-    return "\n".join(_lines(path, "+"))
+    return _util.added("omnicontrol", path)
 
 
 # ---------------------------------------------------------------- the patch text
 
 
-def test_patch_header_names_repo_and_pinned_commit():
-    header = refresh.split_sections(_patch())[0].decode()
-    assert "Repository: %s" % REPO in header
-    assert "Commit:     %s" % COMMIT in header
-
-
 def test_patch_touches_only_the_expected_files():
-    paths = {refresh.section_path(s) for s in refresh.split_sections(_patch())[1]}
-    assert paths == {
+    assert _util.touched("omnicontrol") == {
         "spg_core.py",
         "diffusion/gaussian_diffusion.py",
         "utils/parser_util.py",
@@ -78,12 +49,6 @@ def test_patch_touches_only_the_expected_files():
     }
 
 
-def test_vendored_core_is_byte_identical():
-    with open(os.path.join(ROOT, "spg_core.py"), "rb") as f:
-        assert refresh.vendored(_patch()) == f.read()
-    assert refresh.refreshed(_patch(), refresh.vendored(_patch())) == _patch()
-
-
 def test_sampling_code_only_gains_lines():
     # p_mean_variance, the inpainting block, guide() and p_sample keep every upstream line
     assert _lines("diffusion/gaussian_diffusion.py", "-") == []
@@ -91,26 +56,15 @@ def test_sampling_code_only_gains_lines():
 
 
 def test_hook_sits_after_the_model_call_and_before_inpainting():
-    s = _section("diffusion/gaussian_diffusion.py")
-    call = s.index(" model_output = model(x, self._scale_timesteps(t), **model_kwargs)")
-    hook = s.index("+            model_output = self.spg_guide(")
-    inpaint = s.index(" if 'inpainting_mask' in model_kwargs['y'].keys()")
-    assert call < hook < inpaint
+    _util.assert_hook_after_model_call_before_inpainting("omnicontrol")
     assert "self.guide(" not in _added("diffusion/gaussian_diffusion.py")
 
 
 def test_weak_call_gets_the_same_model_kwargs_spaced_t_no_grad_and_mask():
-    added = _added("diffusion/gaussian_diffusion.py")
-    guide = added[added.index("def spg_guide") :]
     # the same model (CFG wrapper + ControlNet) and the same kwargs (text, hint, CFG scale)
+    guide = _util.spg_guide("omnicontrol")
     assert "model(x_t, self._scale_timesteps(t), **model_kwargs)" in guide
-    assert "with th.no_grad():" in guide
-    assert "_extract_into_tensor(self.alphas_cumprod, t, x.shape)" in guide
-    assert "mask=model_kwargs['y'].get('mask')" in guide
-    assert "_predict_eps_from_xstart" in guide and "_predict_xstart_from_eps" in guide
-    read = guide.index("int(t[0])")
-    assert 0 <= guide.find("if (self.spg_start, self.spg_stop) != (0., 1.):") < read
-    assert guide.count("int(t[0])") == 1
+    _util.assert_guide_uses_spaced_t_no_grad_and_mask("omnicontrol")
 
 
 def test_flags_in_sampling_and_evaluation_options_with_omnicontrol_presets():
@@ -126,14 +80,7 @@ def test_flags_in_sampling_and_evaluation_options_with_omnicontrol_presets():
 
 
 def test_create_gaussian_diffusion_treats_absent_settings_as_off():
-    added = _added("utils/model_util.py")
-    for key, default in [
-        ("scale", "0."),
-        ("kernel", "5"),
-        ("start", "0."),
-        ("stop", "1."),
-    ]:
-        assert "spg_%s=getattr(args, 'spg_%s', %s)" % (key, key, default) in added
+    _util.assert_absent_settings_off("omnicontrol")
 
 
 def test_entry_points_record_the_settings():
@@ -195,64 +142,39 @@ def test_adapter_enable_from_args_resolves_presets_and_absent_is_off():
 # ---------------------------------------------------------------- with a checkout
 
 
-def _snapshot(path: str):
-    """HEAD, full status (untracked too) and a hash of every path, size and mtime outside .git."""
-    h = hashlib.sha1()
-    for d, dirs, files in os.walk(path):
-        dirs[:] = sorted(x for x in dirs if x != ".git")
-        for f in sorted(files) + dirs:
-            st = os.lstat(os.path.join(d, f))
-            h.update(
-                (
-                    "%s %d %d\n" % (os.path.join(d, f), st.st_size, st.st_mtime_ns)
-                ).encode()
-            )
-
-    def git(*args):
-        return subprocess.run(
-            ["git"] + list(args),
-            cwd=path,
-            stdout=subprocess.PIPE,
-            universal_newlines=True,
-        ).stdout
-
-    return git("rev-parse", "HEAD"), git("status", "--porcelain"), h.hexdigest()
-
-
 @pytest.fixture(scope="module")
 def verified():
-    before = _snapshot(CHECKOUT)
+    before = snapshot(CHECKOUT)
     rows = upstream.run("omnicontrol", CHECKOUT, python=PYTHON)
-    return rows, before, _snapshot(CHECKOUT)
+    return rows, before, snapshot(CHECKOUT)
 
 
 @needs_checkout
 def test_upstream_omnicontrol_all_rows_pass(verified):
-    rows = verified[0]
-    failed = [r for r in rows if not r.ok]
-    assert rows and not failed, failed
+    _util.assert_all_pass(verified[0])
 
 
 @needs_checkout
 def test_upstream_omnicontrol_covers_the_required_checks(verified):
-    names = " | ".join(r.check for r in verified[0])
-    for part in [
-        "patch applies",
-        "imports its spg_core.py == project's",
-        "SPG off: patched p_sample_loop bit-identical to unpatched",
-        "SPG off: same model calls as unpatched",
-        "SPG on, no hint: patched vs reference (1000 steps",
-        "SPG on, no hint: patched vs reference (50 steps",
-        "+1 model call per guided step",
-        "adapter on unpatched == patched, with and without hint",
-        "hint: every call (main, weak, CFG uncond) gets hint+text, runs ControlNet",
-        "hint: spatial guide() once per step after SPG",
-        "no extra host read",
-        "flags parse",
-        "bad SPG flags",
-        "absent SPG args",
-    ]:
-        assert part in names, part
+    _util.assert_covers(
+        verified[0],
+        [
+            "patch applies",
+            "imports its spg_core.py == project's",
+            "SPG off: patched p_sample_loop bit-identical to unpatched",
+            "SPG off: same model calls as unpatched",
+            "SPG on, no hint: patched vs reference (1000 steps",
+            "SPG on, no hint: patched vs reference (50 steps",
+            "+1 model call per guided step",
+            "adapter on unpatched == patched, with and without hint",
+            "hint: every call (main, weak, CFG uncond) gets hint+text, runs ControlNet",
+            "hint: spatial guide() once per step after SPG",
+            "no extra host read",
+            "flags parse",
+            "bad SPG flags",
+            "absent SPG args",
+        ],
+    )
 
 
 @needs_checkout

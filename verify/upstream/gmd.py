@@ -21,18 +21,15 @@ imported by GMD's modules, never called by the checks. ``np.float`` (removed in 
 
 import argparse
 import contextlib
-import copy
-import io
 import json
 import os
 import sys
-import warnings
 from typing import Any, Dict, Iterator, List, Optional, Sequence, Tuple
 
 import torch
 
 from verify.table import Row
-from verify.upstream import stubs
+from verify.upstream import common, stubs
 
 B, T, STEPS = 2, 196, 1000
 LENGTHS = [120, 196]
@@ -165,24 +162,9 @@ CASES = [
 
 def child(role: str, tree: str, work: str) -> Iterator[Row]:
     """The rows of one role (base: saves its results, no rows)."""
-    torch.set_num_threads(1)  # same arithmetic in both processes
-    _shim_numpy()
+    common.setup(np_float=True)  # GMD's quaternion module reads np.float at import
     stubs.install("spacy", "clip", "einops", "smplx", *stubs.missing("scipy"))
-    if role == "base":
-        return iter(_base(work))
-    if role == "patched":
-        return iter(_patched(tree, work))
-    raise ValueError("role must be 'base' or 'patched', got %r" % role)
-
-
-def _shim_numpy() -> None:
-    """np.float = float when numpy lacks it (>= 1.24); GMD's quaternion module reads it at import."""
-    import numpy as np
-
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        if not hasattr(np, "float"):
-            np.float = float
+    return common.by_role(role, lambda: _base(work), lambda: _patched(tree, work))
 
 
 # ---------------------------------------------------------------- GMD plumbing
@@ -304,30 +286,20 @@ def _sqrt_abar() -> Tuple[torch.Tensor, torch.Tensor]:
     return _SQRT_ABAR[0]
 
 
+class _LoggingMock(common.LoggingMock):
+    """Logs (timesteps, grad enabled, inside an enabled autocast, float32 input) per call, no host read."""
+
+    def record(self, x):
+        return (bool(_Autocast.stack) and _Autocast.stack[-1], x.dtype == torch.float32)
+
+
 def _model(case: Dict[str, Any], reference: bool = False):
     """(model, the inner logging mock): an x0 mock; for traj/two-head as eps, two-head; GMD's CFG wrapper.
 
     reference=True: the same function for verify.reference (float64 inputs), CFG combined here.
     """
-    from verify.mocks import MockDenoiser
-
-    class LoggingMock(MockDenoiser):
-        """Logs (timesteps, grad enabled, inside an enabled autocast) per call, no host read."""
-
-        def __init__(self, *args: Any, **kwargs: Any) -> None:
-            super().__init__(*args, **kwargs)
-            self.log = []  # type: List[Tuple[torch.Tensor, bool, bool, bool]]
-
-        def forward(self, x, timesteps, y=None):
-            amp = bool(_Autocast.stack) and _Autocast.stack[-1]
-            f32 = x.dtype == torch.float32
-            self.log.append(
-                (timesteps.detach().clone(), torch.is_grad_enabled(), amp, f32)
-            )
-            return super().forward(x, timesteps, y)
-
     kind = case["kind"]
-    mock = LoggingMock(CHANNELS[kind], pred="x0", layout="bcft", seed=MOCK_SEED[kind])
+    mock = _LoggingMock(CHANNELS[kind], pred="x0", layout="bcft", seed=MOCK_SEED[kind])
     mock.eval()
     model = mock if kind == "motion" else _EpsFromX0(mock)
     if reference:
@@ -409,32 +381,6 @@ def _steps(log) -> List[Tuple[int, bool, bool, bool]]:
     return [(int(ts.reshape(-1)[0]), g, a, f) for ts, g, a, f in log]
 
 
-@contextlib.contextmanager
-def _count_host_reads(counter: List[int]):
-    """Count Python-level reads of tensor values (item, int, float, bool, index, tolist) inside the block."""
-    names = ["item", "tolist", "__int__", "__float__", "__bool__", "__index__"]
-    saved = {}
-    for name in names:
-        orig = getattr(torch.Tensor, name, None)
-        if orig is None:
-            continue
-        saved[name] = (orig, name in torch.Tensor.__dict__)
-
-        def wrap(self, *a, _orig=orig, **k):
-            counter[0] += 1
-            return _orig(self, *a, **k)
-
-        setattr(torch.Tensor, name, wrap)
-    try:
-        yield counter
-    finally:
-        for name, (orig, own) in saved.items():
-            if own:
-                setattr(torch.Tensor, name, orig)
-            else:
-                delattr(torch.Tensor, name)
-
-
 def _seed(i: int) -> int:
     return 2000 + i
 
@@ -489,11 +435,8 @@ def _base(work: str) -> List[Row]:
         ("host_reads_off", _diffusion(case, None)),
         ("host_reads_adapter", enable_spg(_diffusion(case, None), *case["spg"])),
     ):
-        reads = [0]
-        with _count_host_reads(reads):
-            _sample(d, case, _seed(0))
-        saved[key] = reads[0]
-    torch.save(saved, os.path.join(work, "gmd_base.pt"))
+        saved[key] = common.host_reads(lambda: _sample(d, case, _seed(0)))
+    common.save_base(work, "gmd", saved)
     return []
 
 
@@ -503,21 +446,6 @@ def _grad_cases() -> List[Dict[str, Any]]:
 
 
 # ---------------------------------------------------------------- role patched
-
-
-def _err(a: torch.Tensor, want: torch.Tensor) -> float:
-    """max |a - want| / max(1, |want|) (NaN if the shapes differ)."""
-    if tuple(a.shape) != tuple(want.shape):
-        return float("nan")
-    a, want = a.double(), want.double()
-    return float(((a - want).abs() / want.abs().clamp(min=1.0)).max())
-
-
-def _diff(a: torch.Tensor, b: torch.Tensor) -> float:
-    """max |a - b| exactly (0 iff bit-identical; NaN if shapes differ or a NaN appears)."""
-    if tuple(a.shape) != tuple(b.shape) or a.dtype != b.dtype:
-        return float("nan")
-    return float((a.double() - b.double()).abs().max())
 
 
 def _use_timesteps(spacing) -> List[int]:
@@ -610,45 +538,27 @@ def _step_err(case: Dict[str, Any], diffusion) -> float:
                     clean, want, a * a, scale, kernel, -1, make_mask(LENGTHS, T)
                 )
         # eps: x0 = (x_t - sqrt(1 - abar) eps) / sqrt(abar) in float32 has error ~ ulp / sqrt(abar)
-        err = max(err, _err(got, want) * (a if eps else 1.0))
+        err = max(err, common.rel_err(got, want) * (a if eps else 1.0))
     return err
 
 
 def _expected_calls(case: Dict[str, Any], diffusion, spg_on: bool) -> Dict[int, int]:
     """Model calls per original timestep: 1 (2 with CFG) per step, twice that on guided steps."""
-    from verify import reference as ref
-
     _, _, start, stop = case["spg"]
-    n = diffusion.num_timesteps
-    tmap = diffusion.timestep_map
     k = 2 if case.get("cfg") else 1
-    return {
-        int(tmap[n - 1 - i]): k
-        * (1 + int(spg_on and ref.guided_step(i, n, start, stop)))
-        for i in range(n)
-    }
+    return common.expected_calls(diffusion, start, stop, k, spg_on)
 
 
 def _calls_err(log: List[Tuple[int, bool, bool, bool]], want: Dict[int, int]) -> int:
     """sum over timesteps of |calls seen - calls wanted|."""
-    seen = {}  # type: Dict[int, int]
-    for ts, _, _, _ in log:
-        seen[ts] = seen.get(ts, 0) + 1
-    return sum(abs(seen.get(t, 0) - want.get(t, 0)) for t in set(seen) | set(want))
+    return common.calls_err([ts for ts, _, _, _ in log], want)
 
 
 def _no_grad_err(
     log: List[Tuple[int, bool, bool, bool]], want: Dict[int, int], cfg: bool
 ) -> int:
     """GMD's loops run the model with grad: per step the main call(s) have grad, the weak call(s) none."""
-    k = 2 if cfg else 1
-    by_t = {}  # type: Dict[int, List[bool]]
-    for ts, g, _, _ in log:
-        by_t.setdefault(ts, []).append(g)
-    bad = 0
-    for t, grads in by_t.items():
-        bad += int(grads != [True] * k + [False] * (want.get(t, k) - k))
-    return bad
+    return common.no_grad_err([(ts, g) for ts, g, _, _ in log], want, 2 if cfg else 1)
 
 
 def _kind(case: Dict[str, Any]) -> str:
@@ -660,8 +570,8 @@ def _patched(tree: str, work: str) -> List[Row]:
     """Compare the patched GMD with the unpatched run, the adapter and the reference; check the CLI."""
     import spg_core
 
-    base = torch.load(os.path.join(work, "gmd_base.pt"))
-    rows = [_vendored_row(tree, spg_core)]
+    base = common.load_base(work, "gmd")
+    rows = [common.vendored_row(tree, spg_core)]
     off_diff = off_calls = on_calls = adapter_diff = adapter_calls = 0.0
     no_grad = amp_out = amp_calls = half_out = half_calls = 0.0
     ref_err = {}  # type: Dict[Tuple[str, str], float]
@@ -675,7 +585,7 @@ def _patched(tree: str, work: str) -> List[Row]:
         d_off = _diffusion(case, None)
         off, off_log = _sample(d_off, case, _seed(i))
         off_log = _steps(off_log)
-        off_diff = max(off_diff, _diff(off, got["off"][0]))
+        off_diff = max(off_diff, common.bit_diff(off, got["off"][0]))
         off_calls += abs(len(off_log) - len(got["off"][1]))
         off_calls += _calls_err(off_log, _expected_calls(case, d_off, False))
 
@@ -684,7 +594,7 @@ def _patched(tree: str, work: str) -> List[Row]:
         on_log = _steps(on_log)
         want = _expected_calls(case, d_on, True)
         on_calls += _calls_err(on_log, want)
-        adapter_diff = max(adapter_diff, _diff(on, got["adapter"][0]))
+        adapter_diff = max(adapter_diff, common.bit_diff(on, got["adapter"][0]))
         adapter_calls += abs(len(on_log) - len(got["adapter"][1]))
         adapter_calls += _calls_err(got["adapter"][1], want)
         no_grad += _no_grad_err(on_log, want, bool(case.get("cfg")))
@@ -705,12 +615,13 @@ def _patched(tree: str, work: str) -> List[Row]:
         if case.get("ref"):
             ref = _reference(case, _seed(i))
             key = (kind, case["loop"])
-            ref_err[key] = max(ref_err.get(key, 0.0), _err(on, ref))
+            ref_err[key] = max(ref_err.get(key, 0.0), common.rel_err(on, ref))
             floor[key] = max(
-                floor.get(key, 0.0), _err(off, _reference(case, _seed(i), False))
+                floor.get(key, 0.0),
+                common.rel_err(off, _reference(case, _seed(i), False)),
             )
             ref_cases.setdefault(key, []).append(case["name"])
-            adapter_ref = max(adapter_ref, _err(got["adapter"][0], ref))
+            adapter_ref = max(adapter_ref, common.rel_err(got["adapter"][0], ref))
             n_ref += 1
 
     n = len(CASES)
@@ -797,49 +708,16 @@ def _grad_row(base: Dict[str, Any]) -> Row:
     )
 
 
-def _vendored_row(tree: str, spg_core) -> Row:
-    """The patched tree's spg_core.py is the project's, and the one the patched code imports."""
-    root = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
-    with open(os.path.join(tree, "spg_core.py"), "rb") as f:
-        a = f.read()
-    with open(os.path.join(root, "spg_core.py"), "rb") as f:
-        b = f.read()
-    used = os.path.realpath(spg_core.__file__) == os.path.realpath(
-        os.path.join(tree, "spg_core.py")
-    )
-    return Row(
-        "patched tree imports its spg_core.py == project's",
-        1,
-        float(a != b or not used),
-        0.0,
-    )
-
-
 def _host_read_row(base: Dict[str, Any]) -> Row:
     """Host reads of tensors in one loop: patched with SPG on at the default interval == unpatched."""
-    reads = [0]
     case = CASES[0]
-    with _count_host_reads(reads):
-        _sample(_diffusion(case, case["spg"]), case, _seed(0))
-    err = abs(reads[0] - base["host_reads_off"])
-    err += abs(base["host_reads_adapter"] - base["host_reads_off"])
-    return Row(
-        "SPG on, default interval: no extra host read (patch, adapter)", 2, err, 0.0
+    reads = common.host_reads(
+        lambda: _sample(_diffusion(case, case["spg"]), case, _seed(0))
     )
+    return common.host_read_row(reads, base)
 
 
 # ---------------------------------------------------------------- CLI
-
-
-@contextlib.contextmanager
-def _argv(argv: Sequence[str]):
-    """sys.argv = argv inside the block."""
-    old = sys.argv
-    sys.argv = list(argv)
-    try:
-        yield
-    finally:
-        sys.argv = old
 
 
 def _write_model_dirs(work: str) -> Dict[str, str]:
@@ -861,15 +739,7 @@ def _write_model_dirs(work: str) -> Dict[str, str]:
 
 def _parse(parser: str, argv_model: str, flags: Sequence[str], model_path=None):
     """GMD's own parser function (generate_args, eval_args) on these flags (quiet)."""
-    from utils import parser_util
-
-    with _argv([parser, "--model_path", argv_model] + list(flags)):
-        with contextlib.redirect_stdout(io.StringIO()):
-            return getattr(parser_util, parser)(model_path=model_path)
-
-
-def _settings_of(obj) -> Tuple[Any, ...]:
-    return (obj.spg_scale, obj.spg_kernel, obj.spg_start, obj.spg_stop)
+    return common.parse(parser, argv_model, flags, model_path=model_path)
 
 
 def _cli_rows(work: str) -> List[Row]:
@@ -924,7 +794,7 @@ def _cli_rows(work: str) -> List[Row]:
             args = _parse(parser, paths[model], flags)
             d = create_gaussian_diffusion(args)
             ok = (
-                _settings_of(d) == want_d
+                common.settings_of(d) == want_d
                 and (args.spg_scale, args.spg_kernel) == want_args
                 and d.model_mean_type.name
                 == ("EPSILON" if model == "traj" else "START_X")
@@ -943,8 +813,8 @@ def _cli_rows(work: str) -> List[Row]:
     for parser in ("generate_args", "eval_args"):
         motion = create_gaussian_diffusion(_parse(parser, m, argv))
         traj = create_gaussian_diffusion(_parse(parser, m, argv, paths["traj"]))
-        two_err += int(_settings_of(motion) != (0.1, 7, 0.1, 1.0))
-        two_err += int(_settings_of(traj) != (0.2, 3, 0.1, 1.0))
+        two_err += int(common.settings_of(motion) != (0.1, 7, 0.1, 1.0))
+        two_err += int(common.settings_of(traj) != (0.2, 3, 0.1, 1.0))
 
     # The checks' schedules are create_gaussian_diffusion's (1000 steps; 'ddim100' with --use_ddim).
     sched_err = 0
@@ -987,47 +857,26 @@ def _cli_rows(work: str) -> List[Row]:
         ("generate_args", ["--spg_traj_kernel", "4"], "--spg_traj_kernel"),
         ("eval_args", ["--spg_traj_scale", "inf"], "--spg_traj_scale"),
     ]
-    bad_err = 0
-    for parser, flags, name in bad:
-        err = io.StringIO()
-        code = None
-        try:
-            with contextlib.redirect_stderr(err):
-                _parse(parser, m, flags)
-        except SystemExit as e:
-            code = e.code
-        ok = code == 2 and name in err.getvalue()
-        if not ok:
-            sys.stderr.write(
-                "bad flags %s %s: exit %r, %r\n" % (parser, flags, code, err.getvalue())
-            )
-        bad_err += int(not ok)
+    bad_err = common.bad_flags_err(bad, m)
 
     # Absent settings: training args, an old args.json loaded as a namespace.
-    absent = 0
-    with _argv(["train", "--save_dir", os.path.join(work, "gmd-train")]):
-        train = parser_util.train_args()
     defaults = vars(_parse("generate_args", m, []))
     old = argparse.Namespace(
         **{k: v for k, v in defaults.items() if not k.startswith("spg_")}
     )
-    for args in (train, old):
-        absent += int(_settings_of(create_gaussian_diffusion(args)) != off)
+    absent = common.absent_err(os.path.join(work, "gmd-train"), old)
 
     # Bad config values of the patched GaussianDiffusion name the field.
-    kw_err = 0
     case = dict(kind="motion", spacing=[50])
-    for spg, name in (
-        ((0.1, 4, 0.0, 1.0), "spg_kernel"),
-        ((0.1, 5, 0.0, 1.5), "spg_stop"),
-        ((float("inf"), 5, 0.0, 1.0), "spg_scale"),
-        ((0.1, 5, 0.7, 0.2), "spg_start"),
-    ):
-        try:
-            _diffusion(case, spg)
-            kw_err += 1
-        except ValueError as e:
-            kw_err += int(name not in str(e))
+    kw_err = common.value_error_err(
+        lambda spg: _diffusion(case, spg),
+        [
+            ((0.1, 4, 0.0, 1.0), "spg_kernel"),
+            ((0.1, 5, 0.0, 1.5), "spg_stop"),
+            ((float("inf"), 5, 0.0, 1.0), "spg_scale"),
+            ((0.1, 5, 0.7, 0.2), "spg_start"),
+        ],
+    )
     try:  # learned variances are not supported with SPG on (GMD never learns them)
         from diffusion.respace import DiffusionConfig, SpacedDiffusion
 

@@ -22,7 +22,6 @@ checks use the real network in edit mode (manipulation and time shift on, vis_at
 """
 
 import argparse
-import importlib.util
 import math
 import os
 import shutil
@@ -36,7 +35,7 @@ import torch.nn as nn
 
 from verify import mocks, reference
 from verify.table import Row
-from verify.upstream import stubs
+from verify.upstream import common, stubs
 
 SCHEDULERS = ("ddpm", "ddim", "dpmsolver")
 SCHEDULER_NAMES = {
@@ -54,7 +53,6 @@ SPG_INTERVAL = dict(scale=0.3, kernel=9, start=0.2, stop=0.7)
 TOL_F32 = 1e-4  # float32 model and scheduler, float64 reference guidance, 10 steps
 TOL_NET = 1e-3  # the real network (attention, group norms) in float32, 10 steps
 TOL_F16 = 5e-2  # float16 model, sample and scheduler (the upstream default)
-SAVED = "motionclr_base.pt"
 # (scheduler, CFG) runs of the real network; (scheduler, prediction) runs in float16 with CFG
 REAL = (("dpmsolver", True), ("ddim", False))
 FP16 = (("dpmsolver", "sample"), ("ddim", "epsilon"), ("ddpm", "v_prediction"))
@@ -70,10 +68,7 @@ def _gaussian_diffusion(tree: str, work: str):
     shutil.copy(os.path.join(tree, "config", "diffuser_params.yaml"), cfg)
     os.chdir(work)  # DiffusePipeline opens config/diffuser_params.yaml relative to cwd
     path = os.path.join(tree, "models", "gaussian_diffusion.py")
-    spec = importlib.util.spec_from_file_location("motionclr_gaussian_diffusion", path)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return common.load_by_path("motionclr_gaussian_diffusion", path)
 
 
 def _unet(tree: str):
@@ -82,11 +77,7 @@ def _unet(tree: str):
         return sys.modules["models.unet"]
     stubs.install("clip", *stubs.missing("matplotlib"))
     path = os.path.join(tree, "models", "unet.py")
-    spec = importlib.util.spec_from_file_location("models.unet", path)
-    module = importlib.util.module_from_spec(spec)
-    sys.modules["models.unet"] = module
-    spec.loader.exec_module(module)
-    return module
+    return common.load_by_path("models.unet", path, register=True)
 
 
 def _namespace(d: Any) -> Any:
@@ -465,13 +456,11 @@ COUNTER_STEPS = 12  # crosses forward_with_cfg's reset of the counters every 10 
 
 def child(role: str, tree: str, work: str) -> Iterator[Row]:
     """Rows of one role (base: unpatched tree; patched: patched tree)."""
-    torch.set_num_threads(1)  # deterministic reductions across the two processes
+    common.setup()  # deterministic reductions across the two processes
     gd = _gaussian_diffusion(tree, work)
-    if role == "base":
-        return iter(_base(gd, tree, work))
-    if role == "patched":
-        return iter(_patched(gd, tree, work))
-    raise ValueError("role must be 'base' or 'patched', got %r" % role)
+    return common.by_role(
+        role, lambda: _base(gd, tree, work), lambda: _patched(gd, tree, work)
+    )
 
 
 def _adapter():
@@ -512,7 +501,7 @@ def _base(gd, tree: str, work: str) -> List[Row]:
         saved["adapter"][k] = _generate(
             ad.enable_spg(pipe, **SPG_ON), _seed(k), (40, 21)
         )
-    torch.save(saved, os.path.join(work, SAVED))
+    common.save_base(work, "motionclr", saved)
 
     rows = [Row("adapter with scale 0 = upstream, bit-identical", 18, same, 0.0)]
     unet = _unet(tree)
@@ -525,7 +514,7 @@ def _base(gd, tree: str, work: str) -> List[Row]:
 
 def _patched(gd, tree: str, work: str) -> List[Row]:
     """Patched upstream: off, on vs reference, adapter = patch, fp16, counters, flags."""
-    saved = torch.load(os.path.join(work, SAVED))
+    saved = common.load_base(work, "motionclr")
     rows = [_schedule_row(gd)]
 
     # SPG off: bit-identical with the same calls, with an old opt (no spg keys) and spg_scale=0

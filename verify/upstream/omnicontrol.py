@@ -33,17 +33,16 @@ numpy 1.24, used by OmniControl's quaternion module) is restored in this process
 
 import contextlib
 import io
-import json
 import os
 import sys
 import types
-from typing import Any, Dict, Iterator, List, Optional, Sequence, Tuple
+from typing import Any, Dict, Iterator, List, Optional, Sequence
 
 import numpy as np
 import torch
 
 from verify.table import Row
-from verify.upstream import stubs
+from verify.upstream import common, stubs
 
 T, NFEATS = 196, 263  # OmniControl: 196 frames, HumanML3D features
 # A float32 OmniControl loop vs the float64 reference, max |a - b| / max(1, |b|), after 50 steps
@@ -51,7 +50,7 @@ T, NFEATS = 196, 263  # OmniControl: 196 frames, HumanML3D features
 # off, see the 'SPG off ... reference' row, and 2.7e-4 with SPG on).
 LOOP_TOL = 1e-4
 LOOP_TOL_1000 = 1e-3
-# The same loops run in float64 (see _float64): only float64 rounding is left.
+# The same loops run in float64 (see common.float64_sampling): only float64 rounding is left.
 F64_TOL = 1e-9
 MOCK_SEED = 11
 TEXTS = ["a person walks forward", "a person jumps over an obstacle"]
@@ -121,22 +120,16 @@ HOST_READ_CASE = 2  # a mock case with the default interval
 
 def child(role: str, tree: str, work: str) -> Iterator[Row]:
     """The rows of one role (base saves its samples into WORK and returns no rows)."""
-    torch.set_num_threads(
-        1
-    )  # same arithmetic in both processes, and fast on a loaded CPU
-    if not hasattr(np, "float"):
-        np.float = (
-            float  # numpy >= 1.24 removed it; OmniControl's quaternion.py uses it
-        )
+    common.setup(np_float=True)  # OmniControl's quaternion.py uses np.float
     stubs.install(*stubs.missing("scipy"))
     _install_stand_ins()
     _write_stats(work)
     model_path = _write_args_json(work, role)
-    if role == "base":
-        return iter(_base(work, model_path))
-    if role == "patched":
-        return iter(_patched(tree, work, model_path))
-    raise ValueError("role must be 'base' or 'patched', got %r" % role)
+    return common.by_role(
+        role,
+        lambda: _base(work, model_path),
+        lambda: _patched(tree, work, model_path),
+    )
 
 
 # ---------------------------------------------------------------- stand-ins and files
@@ -215,39 +208,14 @@ def _write_stats(work: str) -> None:
 
 def _write_args_json(work: str, role: str) -> str:
     """args.json of an OmniControl model (its option defaults: cosine, sigma_small); the model path."""
-    from argparse import ArgumentParser
-
-    from utils import parser_util
-
-    p = ArgumentParser()
-    parser_util.add_data_options(p)
-    parser_util.add_model_options(p)
-    parser_util.add_diffusion_options(p)
-    folder = os.path.join(work, "model-" + role)
-    os.makedirs(folder, exist_ok=True)
-    with open(os.path.join(folder, "args.json"), "w") as f:
-        json.dump(vars(p.parse_args([])), f, indent=1)
-    return os.path.join(folder, "model_humanml3d.pt")  # never loaded
-
-
-@contextlib.contextmanager
-def _argv(argv: Sequence[str]):
-    """sys.argv = argv inside the block."""
-    old = sys.argv
-    sys.argv = list(argv)
-    try:
-        yield
-    finally:
-        sys.argv = old
+    return common.write_args_json(
+        os.path.join(work, "model-" + role), "model_humanml3d.pt"
+    )
 
 
 def _parse(parser: str, model_path: str, flags: Sequence[str]):
     """OmniControl's own parser function (generate_args, evaluation_parser) on these flags."""
-    from utils import parser_util
-
-    with _argv([parser, "--model_path", model_path] + list(flags)):
-        with contextlib.redirect_stdout(io.StringIO()):
-            return getattr(parser_util, parser)()
+    return common.parse(parser, model_path, flags)
 
 
 # ---------------------------------------------------------------- diffusion, models, inputs
@@ -413,15 +381,23 @@ def _sample(diffusion, case: Dict[str, Any], seed: int):
     model, inner = _model(case)
     kwargs = _kwargs(case)
     guides = [0]
-    if "hint" in kwargs["y"]:
-        guide = diffusion.guide
+    # an instance attribute: the class's guide() runs unchanged inside it
+    counted = ["guide"] if "hint" in kwargs["y"] else []
+    with common.count_calls(diffusion, counted, guides):
+        out, xstart = _loop(diffusion, case, model, kwargs, seed)
+    calls = [(ts, y) for ts, y in inner.log]
+    return (
+        out.detach().clone(),
+        xstart.detach().clone(),
+        calls,
+        inner.hint_calls[0],
+        guides[0],
+        kwargs,
+    )
 
-        def counted(*args, **kw):
-            guides[0] += 1
-            return guide(*args, **kw)
 
-        # an instance attribute: the class's guide() runs unchanged inside it
-        diffusion.guide = counted
+def _loop(diffusion, case: Dict[str, Any], model, kwargs: Dict[str, Any], seed: int):
+    """(sample, pred_xstart) of p_sample_loop, or of the progressive loop's step case['steps']."""
     shape = (len(case["lengths"]), NFEATS, 1, T)
     torch.manual_seed(seed)
     if case.get("steps") is None:
@@ -438,17 +414,7 @@ def _sample(diffusion, case: Dict[str, Any], seed: int):
                 break
         loop.close()
         out, xstart = step["sample"], step["pred_xstart"]
-    if "hint" in kwargs["y"]:
-        del diffusion.guide
-    calls = [(ts, y) for ts, y in inner.log]
-    return (
-        out.detach().clone(),
-        xstart.detach().clone(),
-        calls,
-        inner.hint_calls[0],
-        guides[0],
-        kwargs,
-    )
+    return out, xstart
 
 
 def _steps(calls) -> List[int]:
@@ -470,37 +436,8 @@ def _hint_err(calls, kwargs, hint_calls: int, cfg: bool) -> int:
     return bad
 
 
-@contextlib.contextmanager
-def _count_host_reads(counter: List[int]):
-    """Count Python-level reads of tensor values (item, int, float, bool, index, tolist) inside the block."""
-    names = ["item", "tolist", "__int__", "__float__", "__bool__", "__index__"]
-    saved = {}
-    for name in names:
-        orig = getattr(torch.Tensor, name, None)
-        if orig is None:
-            continue
-        saved[name] = (orig, name in torch.Tensor.__dict__)
-
-        def wrap(self, *a, _orig=orig, **k):
-            counter[0] += 1
-            return _orig(self, *a, **k)
-
-        setattr(torch.Tensor, name, wrap)
-    try:
-        yield counter
-    finally:
-        for name, (orig, own) in saved.items():
-            if own:
-                setattr(torch.Tensor, name, orig)
-            else:
-                delattr(torch.Tensor, name)
-
-
 def _host_reads(diffusion, case: Dict[str, Any], seed: int) -> int:
-    reads = [0]
-    with _count_host_reads(reads):
-        _sample(diffusion, case, seed)
-    return reads[0]
+    return common.host_reads(lambda: _sample(diffusion, case, seed))
 
 
 def _seed(i: int) -> int:
@@ -538,26 +475,11 @@ def _base(work: str, model_path: str) -> List[Row]:
     saved["host_reads_off"] = _host_reads(_diffusion(case, model_path, []), case, 0)
     d = enable_spg(_diffusion(case, model_path, []), *SETTINGS[tuple(case["flags"])])
     saved["host_reads_adapter"] = _host_reads(d, case, 0)
-    torch.save(saved, os.path.join(work, "omnicontrol_base.pt"))
+    common.save_base(work, "omnicontrol", saved)
     return []
 
 
 # ---------------------------------------------------------------- role patched
-
-
-def _err(a: torch.Tensor, want: torch.Tensor) -> float:
-    """max |a - want| / max(1, |want|) (NaN if the shapes differ)."""
-    if tuple(a.shape) != tuple(want.shape):
-        return float("nan")
-    a, want = a.double(), want.double()
-    return float(((a - want).abs() / want.abs().clamp(min=1.0)).max())
-
-
-def _diff(a: torch.Tensor, b: torch.Tensor) -> float:
-    """max |a - b| exactly (0 iff bit-identical; NaN if shapes/dtypes differ or a NaN appears)."""
-    if tuple(a.shape) != tuple(b.shape) or a.dtype != b.dtype:
-        return float("nan")
-    return float((a.double() - b.double()).abs().max())
 
 
 def _reference(case: Dict[str, Any], seed: int, spg_on: bool = True) -> torch.Tensor:
@@ -597,34 +519,19 @@ def _reference(case: Dict[str, Any], seed: int, spg_on: bool = True) -> torch.Te
 
 def _expected_steps(case: Dict[str, Any], diffusion, spg_on: bool) -> Dict[int, int]:
     """Inner-model calls per original timestep: 1 (2 with CFG) per step, twice that on guided steps."""
-    from verify import reference as ref
-
     _, _, start, stop = SETTINGS[tuple(case["flags"])]
-    n = diffusion.num_timesteps
-    tmap = getattr(diffusion, "timestep_map", list(range(n)))
     k = 2 if case["cfg"] else 1
-    run = n if case.get("steps") is None else case["steps"]
-    return {
-        int(tmap[n - 1 - i]): k
-        * (1 + int(spg_on and ref.guided_step(i, n, start, stop)))
-        for i in range(run)
-    }
-
-
-def _calls_err(steps: List[int], want: Dict[int, int]) -> int:
-    """sum over timesteps of |calls seen - calls wanted|."""
-    seen = {}  # type: Dict[int, int]
-    for ts in steps:
-        seen[ts] = seen.get(ts, 0) + 1
-    return sum(abs(seen.get(t, 0) - want.get(t, 0)) for t in set(seen) | set(want))
+    return common.expected_calls(diffusion, start, stop, k, spg_on, case.get("steps"))
 
 
 def _patched(tree: str, work: str, model_path: str) -> List[Row]:
     """Compare the patched OmniControl with the unpatched run, the adapter and the reference; check the CLI."""
     import spg_core
 
-    base = torch.load(os.path.join(work, "omnicontrol_base.pt"))
-    rows = [_vendored_row(tree, spg_core)]
+    import diffusion.gaussian_diffusion as gd
+
+    base = common.load_base(work, "omnicontrol")
+    rows = [common.vendored_row(tree, spg_core, gd)]
     hinted = [c for c in CASES if c["model"] == "cmdm"]
     off_diff = off_calls = on_calls = adapter_diff = adapter_calls = 0.0
     ref_err = {LOOP_TOL: 0.0, LOOP_TOL_1000: 0.0}
@@ -638,16 +545,18 @@ def _patched(tree: str, work: str, model_path: str) -> List[Row]:
         d_off = _diffusion(case, model_path, [])
         off = _summary(_sample(d_off, case, _seed(i)))
         for key in ("out", "xstart"):
-            off_diff = max(off_diff, _diff(off[key], got["off"][key]))
+            off_diff = max(off_diff, common.bit_diff(off[key], got["off"][key]))
         off_calls += abs(len(off["steps"]) - len(got["off"]["steps"]))
-        off_calls += _calls_err(off["steps"], _expected_steps(case, d_off, False))
+        off_calls += common.calls_err(off["steps"], _expected_steps(case, d_off, False))
 
         d_on = _diffusion(case, model_path, case["flags"])
         run = _sample(d_on, case, _seed(i))
         on = _summary(run)
-        on_calls += _calls_err(on["steps"], _expected_steps(case, d_on, True))
+        on_calls += common.calls_err(on["steps"], _expected_steps(case, d_on, True))
         for key in ("out", "xstart"):
-            adapter_diff = max(adapter_diff, _diff(on[key], got["adapter"][key]))
+            adapter_diff = max(
+                adapter_diff, common.bit_diff(on[key], got["adapter"][key])
+            )
         adapter_calls += abs(len(on["steps"]) - len(got["adapter"]["steps"]))
         adapter_calls += abs(on["hint_calls"] - got["adapter"]["hint_calls"])
         if case["model"] == "cmdm":
@@ -659,14 +568,18 @@ def _patched(tree: str, work: str, model_path: str) -> List[Row]:
         else:
             tol = case.get("tol", LOOP_TOL)
             ref = _reference(case, _seed(i))
-            ref_err[tol] = max(ref_err[tol], _err(on["out"], ref))
-            adapter_ref[tol] = max(adapter_ref[tol], _err(got["adapter"]["out"], ref))
+            ref_err[tol] = max(ref_err[tol], common.rel_err(on["out"], ref))
+            adapter_ref[tol] = max(
+                adapter_ref[tol], common.rel_err(got["adapter"]["out"], ref)
+            )
             ref_names[tol].append(case["name"])
-            with _float64():
+            with common.float64_sampling():
                 on64 = _sample(d_on, case, _seed(i))[0]
-            f64 = max(f64, _err(on64, ref))
+            f64 = max(f64, common.rel_err(on64, ref))
             if tol == LOOP_TOL_1000:
-                drift = max(drift, _err(off["out"], _reference(case, _seed(i), False)))
+                drift = max(
+                    drift, common.rel_err(off["out"], _reference(case, _seed(i), False))
+                )
 
     n = len(CASES)
     ref_rows = [
@@ -753,98 +666,18 @@ def _patched(tree: str, work: str, model_path: str) -> List[Row]:
     return rows
 
 
-@contextlib.contextmanager
-def _float64():
-    """Run OmniControl's sampling in float64 with the same random numbers (float32 draws, widened).
-
-    The sampler pins float32 in two places: ``_extract_into_tensor`` casts its coefficients
-    with ``.float()``, and ``torch.randn`` / ``randn_like`` draw in the sample's dtype. Inside
-    the block the first keeps float64 (the same function without the cast), the draws are made
-    in float32 and widened (as the reference draws them), and the default dtype is float64
-    (x_T). Draws with an explicit generator (the mock's weights) are left alone.
-    """
-    from diffusion import gaussian_diffusion as gd
-
-    extract, randn, randn_like = gd._extract_into_tensor, torch.randn, torch.randn_like
-    dtype = torch.get_default_dtype()
-
-    def extract64(arr, timesteps, broadcast_shape):
-        res = torch.from_numpy(arr).to(device=timesteps.device)[timesteps]
-        while len(res.shape) < len(broadcast_shape):
-            res = res[..., None]
-        return res.expand(broadcast_shape)
-
-    def randn32(*size, **kw):
-        if kw.get("generator") is not None:
-            return randn(*size, **kw)
-        want = kw.pop("dtype", None) or torch.get_default_dtype()
-        return randn(*size, dtype=torch.float32, **kw).to(want)
-
-    def randn_like32(x, **kw):
-        return randn(x.shape, dtype=torch.float32, device=x.device).to(x.dtype)
-
-    gd._extract_into_tensor, torch.randn, torch.randn_like = (
-        extract64,
-        randn32,
-        randn_like32,
-    )
-    torch.set_default_dtype(torch.float64)
-    try:
-        yield
-    finally:
-        gd._extract_into_tensor, torch.randn, torch.randn_like = (
-            extract,
-            randn,
-            randn_like,
-        )
-        torch.set_default_dtype(dtype)
-
-
-def _vendored_row(tree: str, spg_core) -> Row:
-    """The patched tree's spg_core.py is the project's, and the one the patched code imports; upstream code from TREE."""
-    import diffusion.gaussian_diffusion as gd
-
-    root = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
-    with open(os.path.join(tree, "spg_core.py"), "rb") as f:
-        a = f.read()
-    with open(os.path.join(root, "spg_core.py"), "rb") as f:
-        b = f.read()
-    tree = os.path.realpath(tree)
-    used = os.path.realpath(spg_core.__file__) == os.path.join(tree, "spg_core.py")
-    upstream = os.path.realpath(gd.__file__).startswith(tree + os.sep)
-    return Row(
-        "patched tree imports its spg_core.py == project's",
-        1,
-        float(a != b or not used or not upstream),
-        0.0,
-    )
-
-
 def _host_read_row(base: Dict[str, Any], model_path: str) -> Row:
     """Host reads of tensors in one loop: patched with SPG on at the default interval == unpatched."""
     case = CASES[HOST_READ_CASE]
     reads = _host_reads(_diffusion(case, model_path, case["flags"]), case, 0)
-    err = abs(reads - base["host_reads_off"])
-    err += abs(base["host_reads_adapter"] - base["host_reads_off"])
-    return Row(
-        "SPG on, default interval: no extra host read (patch, adapter)", 2, err, 0.0
-    )
+    return common.host_read_row(reads, base)
 
 
 # ---------------------------------------------------------------- CLI
 
 
-def _settings_of(obj) -> Tuple[Any, ...]:
-    return (obj.spg_scale, obj.spg_kernel, obj.spg_start, obj.spg_stop)
-
-
 def _cli_rows(work: str, model_path: str) -> List[Row]:
     """Flags through OmniControl's parser_util into create_gaussian_diffusion; bad values; absent = off."""
-    import argparse
-
-    from utils import parser_util
-    from utils.model_util import create_gaussian_diffusion
-
     good = [
         ("generate_args", [], (0.0, 5, 0.0, 1.0)),
         (
@@ -868,22 +701,7 @@ def _cli_rows(work: str, model_path: str) -> List[Row]:
             (0.25, 5, 0.0, 0.5),
         ),
     ]
-    bad_good = 0
-    for parser, flags, want in good:
-        try:
-            args = _parse(parser, model_path, flags)
-            d = create_gaussian_diffusion(args)
-            ok = (
-                _settings_of(args) == want
-                and _settings_of(d) == want
-                and d.num_timesteps == 1000
-            )
-        except BaseException as e:  # SystemExit too
-            sys.stderr.write("%s %s: %r\n" % (parser, flags, e))
-            ok = False
-        if not ok:
-            sys.stderr.write("flags %s %s did not give %s\n" % (parser, flags, want))
-        bad_good += int(not ok)
+    bad_good = common.good_flags_err(good, model_path, 1000)
 
     bad = [
         ("generate_args", ["--spg_kernel", "4"], "--spg_kernel"),
@@ -898,46 +716,21 @@ def _cli_rows(work: str, model_path: str) -> List[Row]:
         ("evaluation_parser", ["--spg_kernel", "4.5"], "--spg_kernel"),
         ("generate_args", ["--spg_preset", "mdm-humanml3d"], "--spg_preset"),
     ]
-    bad_err = 0
-    for parser, flags, name in bad:
-        err = io.StringIO()
-        code = None
-        try:
-            with contextlib.redirect_stderr(err):
-                _parse(parser, model_path, flags)
-        except SystemExit as e:
-            code = e.code
-        ok = code == 2 and name in err.getvalue()
-        if not ok:
-            sys.stderr.write(
-                "bad flags %s %s: exit %r, %r\n" % (parser, flags, code, err.getvalue())
-            )
-        bad_err += int(not ok)
+    bad_err = common.bad_flags_err(bad, model_path)
 
     # Absent settings: training args, an old args.json loaded as a namespace.
-    absent = 0
-    with _argv(["train", "--save_dir", os.path.join(work, "train")]):
-        train = parser_util.train_args()
-    with open(os.path.join(os.path.dirname(model_path), "args.json")) as f:
-        old = argparse.Namespace(**json.load(f))
-    for args in (train, old):
-        absent += int(
-            _settings_of(create_gaussian_diffusion(args)) != (0.0, 5, 0.0, 1.0)
-        )
+    absent = common.absent_err(os.path.join(work, "train"), common.old_args(model_path))
 
     # Bad keyword arguments of the patched GaussianDiffusion name the argument.
-    kw_err = 0
-    for kw, name in (
-        (dict(spg_kernel=4), "spg_kernel"),
-        (dict(spg_stop=1.5), "spg_stop"),
-        (dict(spg_scale=float("inf")), "spg_scale"),
-        (dict(spg_start=0.7, spg_stop=0.2), "spg_start"),
-    ):
-        try:
-            _diffusion_kw(kw)
-            kw_err += 1
-        except ValueError as e:
-            kw_err += int(name not in str(e))
+    kw_err = common.value_error_err(
+        lambda kw: common.spaced_x0(1000, "ddim4", **kw),
+        [
+            (dict(spg_kernel=4), "spg_kernel"),
+            (dict(spg_stop=1.5), "spg_stop"),
+            (dict(spg_scale=float("inf")), "spg_scale"),
+            (dict(spg_start=0.7, spg_stop=0.2), "spg_start"),
+        ],
+    )
     return [
         Row(
             "flags parse (generate_args, evaluation_parser) and reach the diffusion",
@@ -949,18 +742,3 @@ def _cli_rows(work: str, model_path: str) -> List[Row]:
         Row("absent SPG args (train args, old args.json): off", 2, absent, 0.0),
         Row("bad spg_* kwargs: ValueError naming the argument", 4, kw_err, 0.0),
     ]
-
-
-def _diffusion_kw(kw: Dict[str, Any]):
-    """OmniControl's SpacedDiffusion (1000 -> 4 steps, cosine, x0) with extra keyword arguments."""
-    from diffusion import gaussian_diffusion as gd
-    from diffusion.respace import SpacedDiffusion, space_timesteps
-
-    return SpacedDiffusion(
-        use_timesteps=space_timesteps(1000, "ddim4"),
-        betas=gd.get_named_beta_schedule("cosine", 1000),
-        model_mean_type=gd.ModelMeanType.START_X,
-        model_var_type=gd.ModelVarType.FIXED_SMALL,
-        loss_type=gd.LossType.MSE,
-        **kw,
-    )
