@@ -126,10 +126,17 @@ def _valid(mask: Optional[torch.Tensor], x: torch.Tensor) -> Optional[torch.Tens
     return mask if mask.dtype == torch.bool else mask != 0
 
 
-def _box(v: torch.Tensor, kernel: int) -> torch.Tensor:
-    """Centred box average of width kernel along the last dim, zero padding: [..., T] -> [..., T]."""
-    t = v.shape[-1]
-    return F.avg_pool1d(v.reshape(-1, 1, t), kernel, 1, kernel // 2).reshape(v.shape)
+def _acc(x: torch.Tensor) -> torch.dtype:
+    """The dtype sums are accumulated in: float64 (float32 on MPS, which has no float64)."""
+    return torch.float32 if x.device.type == "mps" else torch.float64
+
+
+def _window_sum(v: torch.Tensor, kernel: int) -> torch.Tensor:
+    """Sums of v over the windows [i - k//2, i + k//2] clipped to [0, T), by prefix sums: [..., T] -> [..., T]."""
+    c = F.pad(v, (kernel // 2 + 1, kernel // 2)).cumsum(
+        -1
+    )  # zeros outside: the window shrinks
+    return c[..., kernel:] - c[..., :-kernel]
 
 
 def smooth(
@@ -147,17 +154,14 @@ def smooth(
     valid = _valid(mask, x)
     if kernel == 1 or x.numel() == 0:
         return x
-    acc = _low(x).transpose(dim, -1)
+    acc = x.to(_acc(x)).transpose(dim, -1)
     if valid is None:
-        return (
-            (_box(acc, kernel) / _box(acc.new_ones(acc.shape[-1]), kernel))
-            .transpose(dim, -1)
-            .to(x.dtype)
-        )
+        y = _window_sum(acc, kernel) / _window_sum(acc.new_ones(acc.shape[-1]), kernel)
+        return y.transpose(dim, -1).to(x.dtype)
     v = valid.transpose(dim, -1)
     v = v.expand(v.shape[:-1] + acc.shape[-1:])
-    count = _box(v.to(acc.dtype), kernel).masked_fill(~v, 1.0)
-    y = torch.where(v, _box(acc.masked_fill(~v, 0.0), kernel) / count, acc)
+    count = _window_sum(v.to(acc.dtype), kernel).masked_fill(~v, 1.0)
+    y = torch.where(v, _window_sum(acc.masked_fill(~v, 0.0), kernel) / count, acc)
     return y.transpose(dim, -1).to(x.dtype)
 
 
