@@ -193,13 +193,14 @@ def test_spg_step_does_not_sync_cuda():
 def test_cli_arguments():
     a = bench._parse(["--device", "cpu", "--quick"])
     assert (a.batch, a.repeats, a.upstream) == ([4], 3, [])
+    assert bench._parse(["--device", "cpu"]).repeats == 25
     a = bench._parse(["--device", "cpu", "--batch", "2", "8", "--repeats", "5"])
     assert (a.batch, a.repeats) == ([2, 8], 5)
     a = bench._parse(["--device", "cpu", "--upstream", "mdm=some/dir"])
     assert a.upstream == [("mdm", os.path.abspath("some/dir"))]
     with pytest.raises(SystemExit):
         bench._parse(["--device", "cpu", "--upstream", "mdm"])
-    assert bench._repeats(15, 4) == 15 and bench._repeats(15, 32) == 3
+    assert bench._repeats(25, 4) == 25 and bench._repeats(25, 32) == 4
 
 
 @pytest.mark.skipif(
@@ -212,3 +213,15 @@ def test_upstream_mdm_rows(model):
     cases = {r.case for r in rows}
     assert {"none", "CFG"} <= cases
     assert all(math.isfinite(r.median) and r.median > 0 for r in rows)
+
+
+def test_lockstep_times_whole_runs(model):
+    x, _, y = bench.make_batch(TINY, 2, "cpu")
+    runs = {"none": bench.Diffusion(8)}
+    for stop in (1.0, 0.5, 0.25):
+        runs[stop] = bench.Diffusion(8, 0.3, 5, 0.0, stop)
+    counted = bench.Counted(model)
+    with torch.no_grad():
+        times = bench.lockstep(runs, counted, x, {"y": y}, 2, 1, lambda f: f() or 1.0)
+    assert times == {k: [[1.0] * 8, [1.0] * 8] for k in runs}  # 2 rounds of 8 steps
+    assert counted.calls == 3 * (8 + 16 + 12 + 10)

@@ -4,8 +4,9 @@ The denoiser is MDM-sized (a seq-first TransformerEncoder, 8 layers, d=512, 4 he
 ff 1024, 263 features in and out, a timestep token, T=196, layout ``[B, 263, 1, T]``,
 x0 prediction) and runs in eval mode under ``torch.no_grad``. A guided-diffusion-style
 DDPM step (``Diffusion.p_sample``) calls ``spg_core.spg`` the way the patches do. All
-variants of a section are timed interleaved in one run (round r starts at variant r),
-after warm-up; ratios are medians of the per-round pairs, spread is the IQR.
+variants of a section are timed interleaved in one run (round r starts at variant r;
+whole sampling runs advance in lockstep, step by step), after warm-up; ratios are
+medians of the per-round pairs, spread is the IQR.
 ``--upstream mdm=PATH`` also times the real MDM sampler of a checkout (with the runtime
 adapter, and with ``patches/mdm.patch`` applied to a temporary copy when it exists).
 """
@@ -501,24 +502,79 @@ def bench_smooth(
     return rows
 
 
+def lockstep(
+    runs: Dict[str, "Diffusion"],
+    model,
+    x: torch.Tensor,
+    model_kwargs,
+    repeats: int,
+    warmup: int,
+    clock: Callable,
+    bar=None,
+) -> Dict[str, List[List[float]]]:
+    """Seconds of every step of whole sampling runs, the runs advanced in lockstep: {run: [[step s] per round]}.
+
+    Step i of every run is taken back to back (the order rotates with the step and the
+    round), so a slow spell on a shared machine lands on all runs alike. Each run is
+    guided-diffusion's loop from the same x_T, steps listed from the first (noisiest).
+    """
+    names = list(runs)
+    n = runs[names[0]].num_timesteps
+    times = {k: [] for k in names}
+    for r in range(warmup + repeats):
+        xs = dict.fromkeys(names, x)
+        steps = {k: [] for k in names}
+        for i in reversed(range(n)):
+            t = torch.tensor([i] * x.shape[0], device=x.device)
+            for j in range(len(names)):
+                k = names[(r + i + j) % len(names)]
+
+                def step(k=k):
+                    out = runs[k].p_sample(model, xs[k], t, model_kwargs=model_kwargs)
+                    xs[k] = out["sample"]
+
+                steps[k].append(clock(step))
+        if r >= warmup:
+            for k in names:
+                times[k].append(steps[k])
+        if bar is not None:
+            bar.update(1)
+    return times
+
+
 def bench_interval(model, size, batch, device, steps, repeats, bar=None) -> List[Row]:
-    """A whole sampling run of `steps` steps: none and SPG with stop 1, 0.5, 0.25 (ratio ~ 1 + guided share)."""
+    """Whole sampling runs of `steps` steps: none and SPG with stop 1, 0.5, 0.25 (ratio ~ 1 + guided share).
+
+    A run's ratio to the unguided run is the mean over its steps of step / the unguided
+    run's same step (measured back to back): the whole run's time ratio at a steady
+    machine speed, unbiased by the machine changing speed between the early (guided)
+    and the late steps of a round.
+    """
     x, _, y = make_batch(size, batch, device)
-    kw = {"model_kwargs": {"y": y}}
     runs = {"none": Diffusion(steps)}
     for stop in (1.0, 0.5, 0.25):
         runs["stop=%g" % stop] = Diffusion(steps, SCALE, KERNEL, 0.0, stop)
-    fns = {k: (lambda d=d: d.p_sample_loop(model, x, **kw)) for k, d in runs.items()}
     with torch.no_grad():
-        times = interleave(fns, repeats, 1, timer(device), bar)
+        times = lockstep(runs, model, x, {"y": y}, repeats, 1, timer(device), bar)
+    base = times["none"]
     rows = [
-        _row("interval", "run none (%d steps)" % steps, batch, times["none"], "ms", 1e3)
+        _row(
+            "interval",
+            "run none (%d steps)" % steps,
+            batch,
+            [sum(r) for r in base],
+            "ms",
+            1e3,
+        )
     ]
     for stop in (1.0, 0.5, 0.25):
         k = "stop=%g" % stop
         guided = sum(spg_core.guided_step(i, steps, 0.0, stop) for i in range(steps))
         want = 1.0 + guided / steps
-        r = [a / b for a, b in zip(times[k], times["none"])]
+        r = [
+            sum(v / b for v, b in zip(run, ref)) / steps
+            for run, ref in zip(times[k], base)
+        ]
         med = stats(r)[0]
         rows.append(
             _row(
@@ -771,7 +827,7 @@ def _bar(total, desc, progress):
 def run(
     device="cpu",
     batches=(1, 4, 32),
-    repeats=15,
+    repeats=25,
     kernels=KERNELS,
     interval_steps=8,
     upstream=(),
@@ -790,11 +846,12 @@ def run(
             rows += bench_steps(model, size, b, device, n, w, bar)
             if bar is not None:
                 bar.close()
-        bar = _bar(repeats + 1, "smooth", progress)
-        rows += bench_smooth(model, size, device, repeats, kernels, bar=bar)
+        n = min(repeats, 15)  # short calls: 15 rounds already give a tight IQR
+        bar = _bar(n + 1, "smooth", progress)
+        rows += bench_smooth(model, size, device, n, kernels, bar=bar)
         if bar is not None:
             bar.close()
-        n = max(3, repeats // 3)
+        n = max(3, min(5, repeats // 3))  # whole runs: the most expensive rounds
         bar = _bar(n + 1, "interval batch %d" % mid, progress)
         rows += bench_interval(model, size, mid, device, interval_steps, n, bar)
         if bar is not None:
@@ -884,7 +941,8 @@ def _parse(argv=None):
         "--repeats",
         type=int,
         default=None,
-        help="timed rounds per section (default 15, --quick 3); batches above 4 get fewer",
+        help="timed rounds of a step (default 25, --quick 3); batches above 4 get fewer,"
+        " smoothing at most 15, whole runs at most 5",
     )
     p.add_argument(
         "--quick", action="store_true", help="few rounds, batch 4, 3 kernels"
@@ -915,7 +973,7 @@ def _parse(argv=None):
     if a.batch is None:
         a.batch = [4] if a.quick else [1, 4, 32]
     if a.repeats is None:
-        a.repeats = 3 if a.quick else 15
+        a.repeats = 3 if a.quick else 25
     if a.repeats < 1 or min(a.batch) < 1:
         p.error("--repeats and --batch must be positive")
     if a.threads is None:
