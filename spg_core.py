@@ -211,7 +211,8 @@ def spg(
     check_kernel(kernel)
     if scale == 0:
         return x0_hat
-    x0_s = smooth(x0_hat, kernel, dim, mask)
     if noise is None:
         noise = torch.randn(x0_hat.shape, dtype=x0_hat.dtype, device=x0_hat.device)
-    return guide(x0_hat, denoise(renoise(x0_s, alpha_bar, noise)), scale)
+    x_t = renoise(smooth(x0_hat, kernel, dim, mask), alpha_bar, noise)
+    del noise  # only x_t stays alive during the weak call (peak memory)
+    return guide(x0_hat, denoise(x_t), scale)
