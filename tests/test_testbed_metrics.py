@@ -1,0 +1,89 @@
+"""Testbed metrics on inputs with known answers."""
+
+import numpy as np
+import pytest
+
+from testbed import data, metrics
+
+J = len(data.JOINTS)
+
+
+def still(n=2, t=20, height=0.0):
+    """Joints [n, t, J, 3] standing still, every joint at the given height."""
+    j = np.zeros((n, t, J, 3))
+    j[..., 1] = height
+    return j
+
+
+def test_frechet_exact_cases():
+    rng = np.random.RandomState(0)
+    a = rng.randn(500, 6) @ rng.randn(6, 6) + rng.randn(6)
+    assert metrics.frechet(a, a) == pytest.approx(0, abs=1e-8)
+    shift = np.arange(6.0)
+    assert metrics.frechet(a, a + shift) == pytest.approx(shift @ shift, rel=1e-9)
+    # b = 2a: |m|^2 + tr(C) + 4 tr(C) - 2 tr(2C) = |m|^2 + tr(C)
+    m, c = a.mean(0), np.cov(a, rowvar=False)
+    assert metrics.frechet(a, 2 * a) == pytest.approx(m @ m + np.trace(c), rel=1e-8)
+    assert metrics.frechet(a, 2 * a) == pytest.approx(
+        metrics.frechet(2 * a, a), rel=1e-8
+    )
+
+
+def test_diversity_and_accuracy():
+    assert metrics.diversity(np.array([[0.0, 0.0], [3.0, 4.0]])) == pytest.approx(5.0)
+    assert metrics.diversity(np.ones((50, 3))) == 0
+    logits = np.array([[1.0, 0.0], [0.0, 1.0], [2.0, 1.0], [0.0, 5.0]])
+    assert metrics.accuracy(logits, np.array([0, 1, 1, 0])) == 0.5
+
+
+def test_foot_skating():
+    j = still()
+    assert metrics.foot_skating(j) == 0
+    moving = j.copy()
+    moving[..., 0] = np.arange(20)[None, :, None] * 0.03  # 0.6 m/s on the ground: skids
+    assert metrics.foot_skating(moving) == 1
+    slow = j.copy()
+    slow[..., 2] = (
+        np.arange(20)[None, :, None] * 0.005
+    )  # 0.1 m/s: below the 0.2 m/s threshold
+    assert metrics.foot_skating(slow) == 0
+    lifted = moving.copy()
+    lifted[..., 1] = 0.2  # the same motion in the air is no skid
+    assert metrics.foot_skating(lifted) == 0
+    half = moving.copy()
+    half[:, 10:, :, 0] = half[
+        :, 10:11, :, 0
+    ]  # skids for 10 of 19 frame steps, then stands
+    assert metrics.foot_skating(half) == pytest.approx(10 / 19)
+    one_foot = j.copy()
+    one_foot[:, :, data.FEET[0], 0] = (
+        np.arange(20) * 0.03
+    )  # the left ankle alone: one foot of two
+    assert metrics.foot_skating(one_foot) == 0.5
+
+
+def test_speed_accel():
+    j = still(t=30)
+    j[..., 0] = (np.arange(30) / data.FPS)[None, :, None]  # 1 m/s along x
+    speed, accel = metrics.speed_accel(j)
+    assert speed == pytest.approx(1.0) and accel == pytest.approx(0, abs=1e-9)
+    tt = np.arange(30) / data.FPS
+    j[..., 0] = (0.5 * 2.0 * tt**2)[None, :, None]  # 2 m/s^2
+    assert metrics.speed_accel(j)[1] == pytest.approx(2.0)
+
+
+def test_bad_input_named():
+    with pytest.raises(ValueError, match="joints"):
+        metrics.foot_skating(np.zeros((2, 20, J)))
+    with pytest.raises(ValueError, match="feats"):
+        metrics.diversity(np.zeros((1, 3)))
+    with pytest.raises(ValueError, match="a, b"):
+        metrics.frechet(np.zeros((5, 2)), np.zeros((5, 3)))
+
+
+def test_evaluator_learns_the_actions():
+    j, y = data.generate(600, seed=3)
+    model = metrics.train_evaluator(j[:480], y[:480], epochs=8)
+    feats, logits = metrics.embed(model, j[480:])
+    assert feats.shape == (120, metrics.FEATURES)
+    assert metrics.accuracy(logits, y[480:]) > 0.9
