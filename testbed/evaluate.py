@@ -104,42 +104,43 @@ def real_row(train_feats, train_labels, evaluator, real, seeds, n):
     return out
 
 
-def table(rows: Dict[str, dict]) -> str:
-    """Markdown table: one row per method, mean +- 95% half-width per metric."""
-    head = "| method | FID | diversity | accuracy | foot skating | speed (m/s) | accel (m/s^2) |"
-    lines = [head, "|" + " --- |" * 7]
+LABELS = (
+    "FID",
+    "diversity",
+    "accuracy",
+    "foot skating",
+    "speed (m/s)",
+    "accel (m/s^2)",
+)
+
+
+def _markdown(first: str, rows: Dict[str, dict], signed: bool = False) -> str:
+    """Markdown table: one row per name, mean +- 95% half-width of each metric's per-seed values."""
+    lines = ["| %s | %s |" % (first, " | ".join(LABELS)), "|" + " --- |" * 7]
     for name, r in rows.items():
         cells = []
         for k in METRICS:
             m, h = interval(r[k])
             digits = 3 if k in ("accuracy", "skating") else 2
-            cells.append(
-                ("%.*f" % (digits, m))
-                + ("" if math.isnan(h) else " ± %.*f" % (digits, h))
-            )
+            cell = ("%+.*f" if signed else "%.*f") % (digits, m)
+            cells.append(cell + ("" if math.isnan(h) else " ± %.*f" % (digits, h)))
         lines.append("| %s | %s |" % (name, " | ".join(cells)))
     return "\n".join(lines)
 
 
+def table(rows: Dict[str, dict]) -> str:
+    """Markdown table: one row per method."""
+    return _markdown("method", rows)
+
+
 def paired(rows: Dict[str, dict], pairs) -> str:
-    """Markdown table of per-seed differences (b - a) for each (a, b): mean +- 95% half-width."""
-    lines = [
-        "| difference (same seeds and noise) |"
-        + " |".join(" %s" % k for k in METRICS)
-        + " |"
-    ]
-    lines.append("|" + " --- |" * (len(METRICS) + 1))
-    for a, b in pairs:
-        cells = []
-        for k in METRICS:
-            m, h = interval(np.subtract(rows[b][k], rows[a][k]).tolist())
-            digits = 3 if k in ("accuracy", "skating") else 2
-            cells.append(
-                "%+.*f" % (digits, m)
-                + ("" if math.isnan(h) else " ± %.*f" % (digits, h))
-            )
-        lines.append("| %s − %s | %s |" % (b, a, " | ".join(cells)))
-    return "\n".join(lines)
+    """Markdown table of per-seed differences b - a for each (a, b) of method names."""
+    diffs = {
+        "%s − %s"
+        % (b, a): {k: np.subtract(rows[b][k], rows[a][k]).tolist() for k in METRICS}
+        for a, b in pairs
+    }
+    return _markdown("difference (same seeds and noise)", diffs, signed=True)
 
 
 def trajectory_figure(

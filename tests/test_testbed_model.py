@@ -172,3 +172,15 @@ def test_training_is_deterministic(tmp_path):
         torch.equal(a["evaluator"][k], b["evaluator"][k]) for k in a["evaluator"]
     )
     assert a["meta"]["heldout_loss"] == b["meta"]["heldout_loss"]
+
+
+def test_tables():
+    rows = {
+        "a": {k: [1.0, 2.0, 3.0] for k in evaluate.METRICS},
+        "b": {k: [2.0, 2.0, 5.0] for k in evaluate.METRICS},
+    }
+    t = evaluate.table(rows).splitlines()
+    assert t[0].startswith("| method | FID |") and len(t) == 4
+    assert t[2].startswith("| a | 2.00 ± %.2f |" % (4.303 / np.sqrt(3)))
+    d = evaluate.paired(rows, [("a", "b")]).splitlines()
+    assert d[2].startswith("| b − a | +1.00 ± %.2f |" % (4.303 * 1.0 / np.sqrt(3)))
