@@ -504,7 +504,7 @@ def generate(n: int, seed: int, frames: int = FRAMES) -> Tuple[np.ndarray, np.nd
     return _place(body, omega, lift, drift).astype(np.float32), labels
 
 
-def _check_joints(joints: np.ndarray, min_frames: int) -> np.ndarray:
+def check_joints(joints: np.ndarray, min_frames: int) -> np.ndarray:
     """joints as float64 [n, T, J, 3], or ValueError naming the argument."""
     joints = np.asarray(joints)
     if joints.ndim != 4 or joints.shape[2:] != (J, 3) or joints.shape[1] < min_frames:
@@ -543,7 +543,7 @@ def _wrap(a: np.ndarray) -> np.ndarray:
 
 def heading(joints: np.ndarray) -> np.ndarray:
     """Heading [n, T] (rad about +y, 0 = facing +z) from the hips: forward = (l_hip - r_hip) x up."""
-    joints = _check_joints(joints, 1)
+    joints = check_joints(joints, 1)
     across = joints[:, :, 10] - joints[:, :, 14]
     return np.arctan2(-across[..., 2], across[..., 0])
 
@@ -551,7 +551,7 @@ def heading(joints: np.ndarray) -> np.ndarray:
 def contacts(joints: np.ndarray) -> np.ndarray:
     """Foot contact labels float32 [n, T, 4] for FEET: height below CONTACT_HEIGHT (per joint) and
     horizontal speed (to the next frame; last frame repeats) below CONTACT_SPEED."""
-    feet = _check_joints(joints, 2)[:, :, FEET]
+    feet = check_joints(joints, 2)[:, :, FEET]
     speed = _pad_last(np.linalg.norm(_diff(feet)[..., [0, 2]], axis=-1)) * FPS
     low = feet[..., 1] < np.array(CONTACT_HEIGHT)
     return (low & (speed < CONTACT_SPEED)).astype(np.float32)
@@ -559,7 +559,7 @@ def contacts(joints: np.ndarray) -> np.ndarray:
 
 def encode(joints: np.ndarray) -> np.ndarray:
     """Joint positions [n, T, J, 3] -> features float32 [n, T, N_FEATURES] (layout in the docstring)."""
-    p = _check_joints(joints, 2)
+    p = check_joints(joints, 2)
     n, t = p.shape[:2]
     theta = heading(p)
     root = p[:, :, 0]
@@ -614,7 +614,7 @@ def skating(joints: np.ndarray) -> np.ndarray:
     """Foot-skating ratio per clip float32 [n]: the fraction of (frame t < T-1, foot) pairs in which
     a joint of that foot (ankle or toe) is below SKATE_HEIGHT at both t and t+1 while moving
     horizontally faster than SKATE_SPEED (m/s) between them."""
-    feet = _check_joints(joints, 2)[:, :, FEET]
+    feet = check_joints(joints, 2)[:, :, FEET]
     low = (feet[:, :-1, :, 1] < SKATE_HEIGHT) & (feet[:, 1:, :, 1] < SKATE_HEIGHT)
     speed = (
         np.linalg.norm(feet[:, 1:, :, [0, 2]] - feet[:, :-1, :, [0, 2]], axis=-1) * FPS

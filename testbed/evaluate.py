@@ -55,8 +55,7 @@ def sample(
     model, diffusion, labels, seed, cfg=0.0, spg=(0.0, 5), stop=1.0, mean=None, std=None
 ):
     """Decoded joints [N, T, J, 3] of one DDPM run: CFG scale cfg (0 = off), SPG (scale, kernel) up to stop."""
-    disable_spg(diffusion)
-    enable_spg(diffusion, spg[0], spg[1], stop=stop)
+    enable_spg(diffusion, spg[0], spg[1], stop=stop)  # replaces any earlier SPG state
     n = len(labels)
     y = {"action": torch.as_tensor(labels), "scale": torch.full((n,), float(cfg))}
     torch.manual_seed(seed)
@@ -143,6 +142,16 @@ def paired(rows: Dict[str, dict], pairs) -> str:
     return _markdown("difference (same seeds and noise)", diffs, signed=True)
 
 
+def _pyplot():
+    """matplotlib.pyplot on the Agg backend (imported only for figures)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
 def trajectory_figure(
     model,
     diffusion,
@@ -156,11 +165,7 @@ def trajectory_figure(
     joint="l_ankle",
 ):
     """Fig. 4 idea: one joint's height over time at one step: prediction, smoothed, weak, guided."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
+    plt = _pyplot()
     calls = []
 
     def recorder(x, ts, y=None):
@@ -169,16 +174,7 @@ def trajectory_figure(
         return out
 
     label = data.ACTIONS.index(action)
-    disable_spg(diffusion)
-    enable_spg(diffusion, scale, kernel)
-    torch.manual_seed(0)
-    with torch.no_grad():
-        diffusion.p_sample_loop(
-            recorder,
-            (1, data.N_FEATURES, 1, data.FRAMES),
-            model_kwargs={"y": {"action": torch.tensor([label])}},
-        )
-    disable_spg(diffusion)
+    sample(recorder, diffusion, [label], 0, spg=(scale, kernel), mean=mean, std=std)
     i = int(
         step_frac * diffusion.num_timesteps
     )  # sampling step i (0 = first, pure noise)
@@ -219,11 +215,7 @@ def sweep_figure(
     real: Optional[dict] = None,
 ):
     """Fig. 3 idea: FID and acceleration against SPG scale, one line per kernel (scale 0 = none)."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
+    plt = _pyplot()
     fig, axes = plt.subplots(1, 3, figsize=(12, 3.6))
     for ax, k, label in zip(
         axes,

@@ -22,13 +22,6 @@ from testbed import data
 FEATURES = 32
 
 
-def _joints(joints) -> np.ndarray:
-    j = np.asarray(joints, dtype=np.float64)
-    if j.ndim != 4 or j.shape[-1] != 3 or j.shape[1] < 3:
-        raise ValueError("joints must be [N, T>=3, J, 3], got shape %s" % (j.shape,))
-    return j
-
-
 def frechet(a: np.ndarray, b: np.ndarray) -> float:
     """Fréchet distance between Gaussians fitted to features a [N, D] and b [M, D] (float64)."""
     a, b = np.asarray(a, np.float64), np.asarray(b, np.float64)
@@ -72,12 +65,12 @@ def accuracy(logits: np.ndarray, labels: np.ndarray) -> float:
 
 def foot_skating(joints) -> float:
     """Mean of ``data.skating``: (frame step, foot) pairs with ankle or toe on the ground (< 5 cm) moving > 0.2 m/s."""
-    return float(data.skating(_joints(joints)).mean())
+    return float(data.skating(joints).mean())
 
 
 def speed_accel(joints, fps: float = data.FPS) -> Tuple[float, float]:
     """(mean joint speed m/s, mean joint acceleration magnitude m/s^2) of joints [N, T, J, 3]."""
-    j = _joints(joints)
+    j = data.check_joints(joints, 3)
     v = np.diff(j, axis=1) * fps
     a = np.diff(v, axis=1) * fps
     return float(np.linalg.norm(v, axis=-1).mean()), float(
@@ -129,7 +122,11 @@ def evaluator_input(joints: torch.Tensor) -> torch.Tensor:
 
 def joint_stats(joints: np.ndarray) -> Tuple[np.ndarray, np.ndarray]:
     """Per-channel (mean, std) [2*J*3] of evaluator_input(joints), its input normalisation."""
-    x = evaluator_input(torch.as_tensor(_joints(joints))).flatten(0, 1).numpy()
+    x = (
+        evaluator_input(torch.as_tensor(data.check_joints(joints, 3)))
+        .flatten(0, 1)
+        .numpy()
+    )
     return x.mean(0).astype(np.float32), np.maximum(x.std(0), 1e-3).astype(np.float32)
 
 

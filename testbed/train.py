@@ -15,6 +15,8 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
+import spg_core
+
 from testbed import data, metrics
 from testbed.model import Denoiser, make_diffusion, save
 
@@ -42,7 +44,7 @@ def heldout_loss(
     noise = torch.randn(x.shape, generator=g)
     abar = torch.from_numpy(diffusion.alphas_cumprod).float()[t].view(-1, 1, 1, 1)
     with torch.no_grad():
-        out = model(abar.sqrt() * x + (1 - abar).sqrt() * noise, t, {"action": labels})
+        out = model(spg_core.renoise(x, abar, noise), t, {"action": labels})
     return float(((out - x) ** 2).mean())
 
 
@@ -95,7 +97,7 @@ def main(argv=None):
         x0, y = x_all[idx], {"action": y_all[idx]}
         t = torch.randint(0, diffusion.num_timesteps, (a.batch,), generator=g)
         ab = abar[t].view(-1, 1, 1, 1)
-        x_t = ab.sqrt() * x0 + (1 - ab).sqrt() * torch.randn(x0.shape, generator=g)
+        x_t = spg_core.renoise(x0, ab, torch.randn(x0.shape, generator=g))
         loss = ((model.train()(x_t, t, y) - x0) ** 2).mean()
         opt.zero_grad()
         loss.backward()
