@@ -1,7 +1,5 @@
 """spg_core against the float64 reference, its invariants, and its errors on bad input."""
 
-import math
-
 import pytest
 import torch
 

@@ -85,6 +85,7 @@ def test_relative_links_resolve(path):
 
 def _project_parsers():
     from spg_motion.patches import preflight, refresh
+    from spg_motion.reproduce import __main__ as reproduce_main
     from spg_motion.testbed import evaluate, train
     from spg_motion.verify import __main__ as verify_main
     from spg_motion.verify import bench
@@ -94,6 +95,7 @@ def _project_parsers():
         "spg_motion.verify.bench": bench._parse,
         "spg_motion.patches": preflight.parser().parse_args,
         "spg_motion.patches.refresh": refresh.parser().parse_args,
+        "spg_motion.reproduce": reproduce_main.parser().parse_args,
         "spg_motion.testbed.train": train.parser().parse_args,
         "spg_motion.testbed.evaluate": evaluate.parser().parse_args,
     }
@@ -101,6 +103,12 @@ def _project_parsers():
 
 SPG_FLAGS = {"--spg_scale", "--spg_kernel", "--spg_start", "--spg_stop", "--spg_preset"}
 SPG_FLAGS |= {"--spg_traj_scale", "--spg_traj_kernel"}  # GMD's trajectory model
+SPG_FLAGS |= {"--spg_noise", "--icg_scale", "--icg_preset", "--sg_scale", "--sg_shift"}
+SPG_FLAGS |= {"--sg_preset"}  # the comparison patch's flags
+
+
+def _flag(arg: str) -> bool:
+    return arg.startswith(("--spg", "--icg", "--sg_"))
 
 
 def _spg_settings(args):
@@ -108,10 +116,10 @@ def _spg_settings(args):
     out, i = {}, 0
     while i < len(args):
         a = args[i]
-        if a.startswith("--spg"):
+        if _flag(a):
             name, eq, value = a.partition("=")
             if name not in SPG_FLAGS:
-                raise ValueError("unknown SPG flag %s" % name)
+                raise ValueError("unknown SPG or comparison flag %s" % name)
             if not eq:
                 i += 1
                 value = args[i]
@@ -121,7 +129,9 @@ def _spg_settings(args):
 
 
 def check_spg_flags(args) -> None:
-    """The --spg_* flags of one upstream command as its patched parser takes them (ValueError if not)."""
+    """The --spg_* (and --icg_*, --sg_*) flags of one upstream command as its patched parsers take them (ValueError if not)."""
+    from spg_motion import compare
+
     s = _spg_settings(args)
     scale, kernel = spg_core.resolve(
         s.get("--spg_preset"),
@@ -135,6 +145,15 @@ def check_spg_flags(args) -> None:
         int(s.get("--spg_traj_kernel", 5)),
         prefix="--spg_traj_",
     )
+    num = lambda k, f: f(s[k]) if k in s else None  # noqa: E731
+    icg, sg, shift = compare.resolve(
+        s.get("--icg_preset"),
+        s.get("--sg_preset"),
+        num("--icg_scale", float),
+        num("--sg_scale", float),
+        num("--sg_shift", int),
+    )
+    compare.check(scale, icg, sg, shift, s.get("--spg_noise", "fresh"), prefix="--")
 
 
 @pytest.mark.parametrize("path", PAGES, ids=IDS)
@@ -165,11 +184,16 @@ def test_the_checker_catches_bad_commands():
         ["--spg_start", "0.8", "--spg_stop", "0.2"],
         ["--spg_scael", "0.2"],
         ["--spg_traj_kernel", "2"],
+        ["--icg_scale", "0.5", "--spg_preset", "gmd"],
+        ["--sg_scale", "0.3"],
+        ["--sg_preset", "mdm-humanml3d"],
+        ["--spg_noise", "sag"],
     ]
     for args in bad:
         with pytest.raises(ValueError):
             check_spg_flags(args)
     check_spg_flags(["--spg_preset", "gmd", "--spg_kernel", "5", "--spg_stop", "0.5"])
+    check_spg_flags(["--sg_preset", "mdm-a2m", "--sg_shift", "20"])
     text = "```bash\nA=1 python -m spg_motion.testbed.evaluate --quick \\\n  --threads 1  # c\n```\n"
     assert commands(text) == [
         ["spg_motion.testbed.evaluate", "--quick", "--threads", "1"]

@@ -10,7 +10,7 @@ import sys
 
 import pytest
 
-from spg_motion.patches import CORE, patch_files, refresh
+from spg_motion.patches import COMPARE, CORE, compare_patch_files, patch_files, refresh
 from spg_motion.verify import upstream
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -158,3 +158,80 @@ def test_git_apply_check_on_the_pinned_checkout(path, tmp_path):
     base, patched, err = upstream.prepare(name, checkout, str(tmp_path))
     assert err is None, err
     assert _read(os.path.join(patched, upstream.core_path(name))) == _read(CORE)
+
+
+# ---------------------------------------------------------------- the comparison patches (compare/NAME.patch)
+
+COMPARE_PATCHES = compare_patch_files()
+COMPARE_NAMES = [os.path.basename(p)[: -len(".patch")] for p in COMPARE_PATCHES]
+
+
+def test_every_upstream_has_a_comparison_patch():
+    assert sorted(COMPARE_NAMES) == sorted(NAMES)
+
+
+@pytest.mark.parametrize("path", COMPARE_PATCHES, ids=COMPARE_NAMES)
+def test_comparison_patch_vendors_compare_byte_identical_beside_spg_core(path):
+    name = os.path.basename(path)[: -len(".patch")]
+    patch = _read(path)
+    assert refresh.vendored(patch, refresh.COMPARE_NAME) == _read(COMPARE)
+    assert refresh.refreshed(patch, _read(COMPARE), refresh.COMPARE_NAME) == patch
+    assert refresh.vendored(patch) is None  # spg_core.py comes with the SPG patch only
+    sections = [
+        s
+        for s in refresh.split_sections(patch)[1]
+        if refresh.is_core(s, refresh.COMPARE_NAME)
+    ]
+    want = os.path.join(os.path.dirname(upstream.core_path(name)), "spg_compare.py")
+    assert refresh.section_path(sections[0]) == want
+
+
+@pytest.mark.parametrize("path", COMPARE_PATCHES, ids=COMPARE_NAMES)
+def test_comparison_patch_header_and_clean_lines(path):
+    name = os.path.basename(path)[: -len(".patch")]
+    repo, commit = upstream.PINS[name]
+    header = refresh.split_sections(_read(path))[0].decode("utf-8")
+    assert "Repository: %s" % repo in header and "Commit:     %s" % commit in header
+    assert "Apply after the SPG patch" in header
+    for line in _read(path).decode("utf-8").splitlines():
+        if line.startswith("+") and not line.startswith("+++ "):
+            assert line == line.rstrip() and "\t" not in line, "%s: %r" % (path, line)
+
+
+@pytest.mark.parametrize("path", COMPARE_PATCHES, ids=COMPARE_NAMES)
+def test_comparison_patch_gives_every_network_the_text_embed_path(path):
+    # ICG's weak call hands the network y['text_embed']; every text encode the patch touches reads it
+    text = _read(path).decode("utf-8")
+    added = [l for l in text.splitlines() if l.startswith("+")]
+    removed = [
+        l
+        for l in text.splitlines()
+        if l.startswith("-") and "encode_text(y['text'])" in l
+    ]
+    bypass = [
+        l
+        for l in added
+        if "y['text_embed'] if 'text_embed' in y else self.encode_text" in l
+    ]
+    assert len(bypass) == len(removed)
+
+
+def test_the_spg_patches_stay_as_they_were():
+    # a user who wants only SPG applies no more than before: nothing of the comparison methods
+    for path in PATCHES:
+        text = _read(path).decode("utf-8")
+        assert "spg_compare" not in text and "icg_scale" not in text, path
+
+
+@pytest.mark.parametrize("path", COMPARE_PATCHES, ids=COMPARE_NAMES)
+def test_comparison_patch_applies_on_top_of_the_spg_patch(path, tmp_path):
+    name = os.path.basename(path)[: -len(".patch")]
+    checkout = os.environ.get("SPG_UPSTREAM_%s" % name.upper())
+    if not checkout:
+        pytest.skip("set SPG_UPSTREAM_%s to a checkout at the pin" % name.upper())
+    base, patched, err = upstream.prepare(name, checkout, str(tmp_path))
+    assert err is None, err
+    tree, err = upstream.prepare_compare(name, patched, str(tmp_path))
+    assert err is None, err
+    want = os.path.join(os.path.dirname(upstream.core_path(name)), "spg_compare.py")
+    assert _read(os.path.join(tree, want)) == _read(COMPARE)

@@ -14,7 +14,7 @@ import pytest
 
 import _util
 from _util import ROOT, git
-from spg_motion.patches import CORE, preflight, refresh
+from spg_motion.patches import CORE, compare_patch_file, preflight, refresh
 
 CODE = "def f(x):\n    return x\n\n\ndef g(x):\n    return 2 * x\n"
 
@@ -201,3 +201,28 @@ def test_real_mdm_checkout_states(tmp_path):
     r = preflight.check("mdm", clone)
     assert not r.ok and "not the pinned commit" in r.message
     assert "spg_motion.adapters.mdm" in r.message
+
+
+def test_compare_on_a_real_checkout(tmp_path):
+    """check/apply --compare on a copy of an MDM checkout: both patches, then each state reported."""
+    mdm = os.environ.get("SPG_UPSTREAM_MDM")
+    if not mdm:
+        pytest.skip("SPG_UPSTREAM_MDM not set")
+    import shutil
+
+    tree = str(tmp_path / "mdm")
+    shutil.copytree(mdm, tree, symlinks=True)
+    r = preflight.check_compare("mdm", tree)
+    assert r.ok and "the SPG and the comparison patch apply cleanly" in r.message
+    assert not os.path.exists(
+        os.path.join(tree, "spg_core.py")
+    )  # a check changes nothing
+    r = preflight.apply_compare("mdm", tree)
+    assert r.ok, r.message
+    assert os.path.exists(os.path.join(tree, "spg_compare.py"))
+    r = preflight.check_compare("mdm", tree)
+    assert not r.ok and "both patches applied" in r.message
+    git("apply", "-R", compare_patch_file("mdm"), cwd=tree)
+    r = preflight.check_compare("mdm", tree)
+    assert r.ok and "has the SPG patch" in r.message
+    assert preflight.apply_compare("mdm", tree).ok

@@ -9,10 +9,8 @@ torch 1.7.1, MotionDiffuse's own environment).
 import argparse
 import contextlib
 import io
-import math
 import types
 
-import numpy as np
 import pytest
 import torch
 

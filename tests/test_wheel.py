@@ -8,6 +8,7 @@ and every adapter import run from the venv.
 """
 
 import os
+import re
 import shutil
 import subprocess
 import sys
@@ -85,7 +86,8 @@ def test_the_wheel_installs_only_spg_motion_and_spg_core(wheel):
     assert top - dist == {"spg_core.py", "spg_motion"}, sorted(top)
     for name in UPSTREAMS:
         assert "spg_motion/patches/%s.patch" % name in names, name
-    for data in ("checkpoint.pt", "results/results.json"):
+        assert "spg_motion/patches/compare/%s.patch" % name in names, name
+    for data in ("checkpoint.pt", "NOTICE", "results/results.json"):
         assert "spg_motion/testbed/" + data in names, data
     assert not [n for n in names if n.startswith("tests/") or "/tests/" in n]
 
@@ -102,7 +104,7 @@ def test_the_venv_uses_the_installed_copy(venv):
 def test_spg_verify_from_the_wheel(venv):
     p = _run([os.path.join(venv, "bin", "spg-verify")], cwd=venv)
     assert p.returncode == 0, p.stdout + p.stderr
-    assert "15 checks, all pass" in p.stdout
+    assert re.search(r"\n\d+ checks, all pass", p.stdout), p.stdout
 
 
 def test_spg_patch_check_from_the_wheel(venv, tmp_path):

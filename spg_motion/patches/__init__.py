@@ -2,8 +2,10 @@
 
 Every patch says its repository and commit in a header above the first ``diff --git`` line
 (``git apply`` ignores it) and adds a byte-identical copy of the project's ``spg_core.py``
-as a new file; ``python -m spg_motion.patches.refresh`` regenerates that section of every patch and
-``python -m spg_motion.patches.refresh --check`` reports the patches whose copy differs.
+as a new file. ``compare/NAME.patch`` stacks the paper's comparison methods (ICG, SG, SAG's
+noise) on the SPG patch and adds a copy of ``spg_motion/compare.py`` as ``spg_compare.py``; a user
+who wants only SPG applies only NAME.patch. ``python -m spg_motion.patches.refresh`` regenerates
+the vendored sections of every patch and ``--check`` reports the patches whose copy differs.
 """
 
 import glob
@@ -48,6 +50,9 @@ PATCH_DIR = os.path.dirname(os.path.abspath(__file__))
 # ``spg_core.__file__``, which inside a patched upstream is the upstream's vendored copy.
 ROOT = os.path.dirname(os.path.dirname(PATCH_DIR))
 CORE = os.path.join(ROOT, "spg_core.py")
+COMPARE = os.path.join(
+    ROOT, "spg_motion", "compare.py"
+)  # vendored by the comparison patches
 
 
 def patch_file(name: str) -> str:
@@ -55,6 +60,16 @@ def patch_file(name: str) -> str:
     return os.path.join(PATCH_DIR, name + ".patch")
 
 
+def compare_patch_file(name: str) -> str:
+    """Path of the comparison methods' patch for upstream name, stacked on the SPG patch (compare/NAME.patch)."""
+    return os.path.join(PATCH_DIR, "compare", name + ".patch")
+
+
 def patch_files() -> List[str]:
-    """The paths of all spg_motion/patches/*.patch, sorted."""
+    """The paths of all spg_motion/patches/*.patch (the SPG patches), sorted."""
     return sorted(glob.glob(os.path.join(PATCH_DIR, "*.patch")))
+
+
+def compare_patch_files() -> List[str]:
+    """The paths of all spg_motion/patches/compare/*.patch, sorted."""
+    return sorted(glob.glob(os.path.join(PATCH_DIR, "compare", "*.patch")))

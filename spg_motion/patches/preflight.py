@@ -4,7 +4,10 @@
 patch applies, whether it is already applied (and with which ``spg_core`` version), and
 otherwise what to do: check out the pin, or use the runtime adapter. ``python -m spg_motion.patches
 apply NAME DIR`` runs the same check and then ``git apply``. Both exit 0 only when the patch
-can be (or was) applied; they never change DIR otherwise.
+can be (or was) applied; they never change DIR otherwise. ``--compare`` does the same for the SPG
+patch and the comparison patch stacked on it (``compare/NAME.patch``: ICG, SG, SAG's noise): it
+checks both on a temporary copy of the tree (git cannot check a stacked patch in place), and
+``apply --compare`` applies the SPG patch unless it is there already, then the comparison patch.
 """
 
 import os
@@ -12,9 +15,16 @@ import re
 import subprocess
 from typing import List, NamedTuple, Optional, Sequence
 
-from spg_motion.patches import CORE, PINS, patch_file, refresh
+from spg_motion.patches import (
+    COMPARE,
+    CORE,
+    PINS,
+    compare_patch_file,
+    patch_file,
+    refresh,
+)
 
-__all__ = ["Result", "check", "apply", "core_version"]
+__all__ = ["Result", "check", "apply", "check_compare", "apply_compare", "core_version"]
 
 
 class Result(NamedTuple):
@@ -242,6 +252,117 @@ def apply(name: str, path: str, patch: Optional[str] = None, pin=None) -> Result
     )
 
 
+def _spg_applied(name: str, path: str, patch: str) -> bool:
+    """Whether path holds this project's SPG patch (its spg_core.py, and the patch reverses cleanly)."""
+    rel = _core_rel(patch)
+    vendored = os.path.join(path, rel)
+    return (
+        os.path.lexists(vendored)
+        and _read(vendored) == _read(CORE)
+        and _reverses(patch, path)
+    )
+
+
+def _core_rel(patch: str) -> str:
+    """Where a patch puts spg_core.py, relative to the upstream root."""
+    sections = refresh.split_sections(_read(patch))[1]
+    paths = [refresh.section_path(s) for s in sections if refresh.is_core(s)]
+    return paths[0] if paths else "spg_core.py"
+
+
+def check_compare(
+    name: str, path: str, patch: Optional[str] = None, pin=None
+) -> Result:
+    """Whether the SPG patch (unless applied already) and then compare/NAME.patch apply to path."""
+    import shutil
+    import tempfile
+
+    spg = os.path.abspath(patch or patch_file(name))
+    compare = compare_patch_file(name)
+    if not os.path.isfile(compare):
+        return Result(False, "%s: no comparison patch %s" % (name, compare))
+    top = os.path.realpath(path) if os.path.isdir(path) else path
+    vendored = os.path.join(top, os.path.dirname(_core_rel(spg)), "spg_compare.py")
+    if os.path.lexists(vendored) and _read(vendored) == _read(COMPARE):
+        if _reverses(compare, top):
+            return Result(
+                False,
+                "%s: %s has both patches applied: nothing to do. Undo them with `git -C %s "
+                "apply -R %s` and then `git -C %s apply -R %s`."
+                % (name, top, top, compare, top, spg),
+            )
+    if os.path.isdir(path) and _spg_applied(name, top, spg):
+        why = _clean_apply(compare, top)
+        if why is not None:
+            return Result(
+                False,
+                "%s: %s has the SPG patch, but the comparison patch does not apply "
+                "cleanly:\n%s" % (name, top, why),
+            )
+        return Result(
+            True,
+            "%s: %s has the SPG patch and the comparison patch applies cleanly. Apply it "
+            "with `spg-patch apply %s %s --compare` (or `git -C %s apply %s`)."
+            % (name, top, name, top, top, compare),
+        )
+    first = check(name, path, patch, pin)
+    if not first.ok:
+        return first
+    tmp = tempfile.mkdtemp(prefix="spg-preflight-")
+    try:  # git cannot check a stacked patch in place: a copy of the tracked files
+        copy = os.path.join(tmp, "tree")
+        for rel in filter(None, _git(["ls-files", "-z"], top).stdout.split("\0")):
+            src = os.path.join(top, rel)
+            if os.path.lexists(src) and not os.path.isdir(src):
+                os.makedirs(os.path.dirname(os.path.join(copy, rel)), exist_ok=True)
+                shutil.copy2(src, os.path.join(copy, rel))
+        _git(["init", "-q"], copy)
+        applied = _git(["apply", "--whitespace=error", spg], copy)
+        why = _clean_apply(compare, copy) if applied.returncode == 0 else applied.stderr
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+    if why is not None:
+        return Result(
+            False,
+            "%s: the SPG patch applies to %s, but the comparison patch does not apply "
+            "cleanly on top of it:\n%s" % (name, top, why),
+        )
+    return Result(
+        True,
+        "%s: %s is at the pinned commit and the SPG and the comparison patch apply cleanly. "
+        "Apply them with `spg-patch apply %s %s --compare` (or `git -C %s apply` %s, then %s)."
+        % (name, top, name, top, top, spg, compare),
+    )
+
+
+def apply_compare(
+    name: str, path: str, patch: Optional[str] = None, pin=None
+) -> Result:
+    """check_compare(), then `git apply` the SPG patch (unless there) and the comparison patch."""
+    first = check_compare(name, path, patch, pin)
+    if not first.ok:
+        return first
+    spg = os.path.abspath(patch or patch_file(name))
+    path = os.path.realpath(path)
+    if not _spg_applied(name, path, spg):
+        done = apply(name, path, patch, pin)
+        if not done.ok:
+            return done
+    compare = compare_patch_file(name)
+    p = _git(["apply", "--whitespace=error", compare], path)
+    if p.returncode != 0:
+        return Result(
+            False,
+            "%s: git apply %s failed in %s:\n%s%s"
+            % (name, compare, path, p.stdout, p.stderr),
+        )
+    return Result(
+        True,
+        "%s: applied the SPG and the comparison patch to %s. Undo with `git -C %s apply -R %s` "
+        "and then `git -C %s apply -R %s`." % (name, path, path, compare, path, spg),
+    )
+
+
 def parser():
     """The command line of spg-patch (python -m spg_motion.patches)."""
     import argparse
@@ -252,6 +373,11 @@ def parser():
     ap.add_argument("command", choices=("check", "apply"))
     ap.add_argument("name", help="upstream: %s" % ", ".join(sorted(PINS)))
     ap.add_argument("dir", help="the upstream checkout")
+    ap.add_argument(
+        "--compare",
+        action="store_true",
+        help="also the comparison methods' patch (ICG, SG, SAG's noise), stacked on the SPG patch",
+    )
     return ap
 
 
@@ -260,6 +386,11 @@ def main(argv: Optional[List[str]] = None) -> int:
     import sys
 
     a = parser().parse_args(argv)
-    result = (check if a.command == "check" else apply)(a.name, a.dir)
+    if a.compare:
+        result = (check_compare if a.command == "check" else apply_compare)(
+            a.name, a.dir
+        )
+    else:
+        result = (check if a.command == "check" else apply)(a.name, a.dir)
     print(result.message, file=sys.stdout if result.ok else sys.stderr)
     return 0 if result.ok else 1

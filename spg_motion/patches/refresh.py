@@ -1,10 +1,10 @@
-"""Regenerate the vendored spg_core.py section of every spg_motion/patches/*.patch from the project's spg_core.py.
+"""Regenerate the vendored files of every patch: spg_core.py (spg_motion/patches/*.patch) and spg_compare.py (compare/*.patch).
 
-``python -m spg_motion.patches.refresh`` rewrites the ``new file`` diff of ``spg_core.py`` in each patch
-so that applying it yields the project's file byte for byte (a patch without one gets one
-appended, at the upstream root). ``python -m spg_motion.patches.refresh --check`` changes nothing and
-exits 1, naming each patch whose copy differs. Works on bytes: the rest of a patch is kept
-exactly as it is.
+``python -m spg_motion.patches.refresh`` rewrites the ``new file`` diff of ``spg_core.py`` in each
+SPG patch, and of ``spg_compare.py`` (from ``spg_motion/compare.py``) in each comparison patch, so
+that applying it yields the project's file byte for byte (a patch without one gets one appended,
+at the upstream root). ``--check`` changes nothing and exits 1, naming each patch whose copy
+differs. Works on bytes: the rest of a patch is kept exactly as it is.
 """
 
 import argparse
@@ -13,10 +13,11 @@ import os
 import sys
 from typing import List, Optional, Tuple
 
-from spg_motion.patches import CORE, patch_files
+from spg_motion.patches import COMPARE, CORE, compare_patch_files, patch_files
 
 DIFF = b"diff --git "
 NAME = "spg_core.py"
+COMPARE_NAME = "spg_compare.py"
 
 
 def split_sections(patch: bytes) -> Tuple[bytes, List[bytes]]:
@@ -36,9 +37,9 @@ def section_path(section: bytes) -> str:
     return first.rsplit(" b/", 1)[-1]
 
 
-def is_core(section: bytes) -> bool:
-    """Whether a file diff adds spg_core.py (at any directory of the upstream)."""
-    return os.path.basename(section_path(section)) == NAME
+def is_core(section: bytes, name: str = NAME) -> bool:
+    """Whether a file diff adds spg_core.py (or name) at any directory of the upstream."""
+    return os.path.basename(section_path(section)) == name
 
 
 def blob_id(content: bytes) -> str:
@@ -68,10 +69,10 @@ def new_file_section(path: str, content: bytes, abbrev: int = 7) -> bytes:
     return b"".join(out)
 
 
-def vendored(patch: bytes) -> Optional[bytes]:
-    """The content of spg_core.py that applying the patch creates, or None if it adds none."""
+def vendored(patch: bytes, name: str = NAME) -> Optional[bytes]:
+    """The content of spg_core.py (or name) that applying the patch creates, or None if it adds none."""
     for section in split_sections(patch)[1]:
-        if is_core(section):
+        if is_core(section, name):
             body = section.split(b"\n@@ ", 1)
             if len(body) < 2:
                 return b""
@@ -86,11 +87,11 @@ def vendored(patch: bytes) -> Optional[bytes]:
     return None
 
 
-def refreshed(patch: bytes, core: bytes) -> bytes:
-    """The patch with its spg_core.py section regenerated from core (appended if missing)."""
+def refreshed(patch: bytes, core: bytes, name: str = NAME) -> bytes:
+    """The patch with its spg_core.py (or name) section regenerated from core (appended if missing)."""
     header, sections = split_sections(patch)
     for i, section in enumerate(sections):
-        if is_core(section):
+        if is_core(section, name):
             index = [l for l in section.splitlines() if l.startswith(b"index ")]
             abbrev = len(index[0].split(b"..")[-1].split()[0]) if index else 7
             sections[i] = new_file_section(section_path(section), core, abbrev)
@@ -98,7 +99,7 @@ def refreshed(patch: bytes, core: bytes) -> bytes:
     else:
         if sections and not sections[-1].endswith(b"\n"):
             sections[-1] += b"\n"
-        sections.append(new_file_section(NAME, core))
+        sections.append(new_file_section(name, core))
     return header + b"".join(sections)
 
 
@@ -110,10 +111,12 @@ def parser() -> argparse.ArgumentParser:
     ap.add_argument(
         "--check",
         action="store_true",
-        help="change nothing; exit 1 and name the patches whose spg_core.py copy differs",
+        help="change nothing; exit 1 and name the patches whose vendored copy differs",
     )
     ap.add_argument(
-        "patches", nargs="*", help="patch files (default: spg_motion/patches/*.patch)"
+        "patches",
+        nargs="*",
+        help="patch files (default: spg_motion/patches/*.patch and compare/*.patch)",
     )
     return ap
 
@@ -121,21 +124,25 @@ def parser() -> argparse.ArgumentParser:
 def main(argv: Optional[List[str]] = None) -> int:
     """Refresh (or with --check, only compare) every spg_motion/patches/*.patch; exit status 1 if a copy differs."""
     args = parser().parse_args(argv)
-    with open(CORE, "rb") as f:
-        core = f.read()
+    sources = {}
+    for name, path in ((NAME, CORE), (COMPARE_NAME, COMPARE)):
+        with open(path, "rb") as f:
+            sources[name] = f.read()
     stale = []
-    for path in args.patches or patch_files():
+    for path in args.patches or patch_files() + compare_patch_files():
         with open(path, "rb") as f:
             patch = f.read()
-        new = refreshed(patch, core)
+        compare = os.path.basename(os.path.dirname(os.path.abspath(path))) == "compare"
+        name = COMPARE_NAME if compare else NAME
+        new = refreshed(patch, sources[name], name)
         if new == patch:
             continue
         stale.append(path)
         if args.check:
-            why = "has no copy" if vendored(patch) is None else "has a stale copy"
+            why = "has no copy" if vendored(patch, name) is None else "has a stale copy"
             print(
-                "%s: %s of spg_core.py (run python -m spg_motion.patches.refresh)"
-                % (path, why)
+                "%s: %s of %s (run python -m spg_motion.patches.refresh)"
+                % (path, why, name)
             )
         else:
             with open(path, "wb") as f:

@@ -127,8 +127,8 @@ def _spg_vs_reference(rng: random.Random, cases: int) -> Row:
 
 
 def comparison_methods(seed: int = 0, cases: int = 30) -> List[Row]:
-    """spg_motion.testbed.guidance (ICG, SG, SPG with SAG's noise, SPG on both axes) against their reference transcriptions."""
-    from spg_motion.testbed import guidance
+    """spg_motion.compare (ICG with labels and with embeddings, SG, SPG with SAG's noise, SPG on both axes) vs their reference transcriptions."""
+    from spg_motion import compare
 
     rng, worst, calls = random.Random(seed), {}, 0
     for i in range(cases):
@@ -141,6 +141,7 @@ def comparison_methods(seed: int = 0, cases: int = 30) -> List[Row]:
         k, s = rng.choice([1, 3, 5, 9]), rng.choice([0.0, 0.1, 0.5, 1.5])
         ts = torch.tensor([rng.randrange(50) for _ in range(3)])
         y = {"action": torch.tensor([0, 1, 2])}
+        emb = torch.randn(3, model.cond_dim) * rng.choice([0.1, 1.0, 30.0])
         shift = rng.choice([1, 2, 4])
 
         def count(fn):
@@ -155,9 +156,23 @@ def comparison_methods(seed: int = 0, cases: int = 30) -> List[Row]:
         pairs = {
             "ICG (random label)": (
                 lambda m: m.icg(
-                    count(lambda c: model(x_t, ts, y={"action": c})), x0, s, 6
+                    count(lambda c: model(x_t, ts, y={"action": c})),
+                    x0,
+                    s,
+                    lambda: m.random_labels(6, y["action"]),
                 ),
                 lambda: ref.icg(lambda c: model(x_t, ts, y={"action": c}), x0, s, 6),
+            ),
+            "ICG (random embedding)": (
+                lambda m: m.icg(
+                    count(lambda c: model(x_t, ts, y={"cond": c})),
+                    x0,
+                    s,
+                    lambda: m.random_embedding(emb),
+                ),
+                lambda: ref.icg_embedding(
+                    lambda c: model(x_t, ts, y={"cond": c.float()}), x0, s, emb
+                ),
             ),
             "SG (shifted timestep)": (
                 lambda m: m.sg(
@@ -179,7 +194,7 @@ def comparison_methods(seed: int = 0, cases: int = 30) -> List[Row]:
         for name, (got, want) in pairs.items():
             before = calls
             torch.manual_seed(i)
-            g = got(guidance)
+            g = got(compare)
             calls_made = calls - before
             torch.manual_seed(i)
             w = want()
@@ -189,7 +204,7 @@ def comparison_methods(seed: int = 0, cases: int = 30) -> List[Row]:
             worst[name] = max(worst.get(name, 0.0), err)
     return [
         Row(
-            "spg_motion.testbed.guidance %s vs reference" % name,
+            "compare: %s vs reference" % name,
             cases,
             err,
             TOL[torch.float32],

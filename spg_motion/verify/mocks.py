@@ -48,6 +48,7 @@ class MockDenoiser(nn.Module):
         # attributes MDM's ClassifierFreeSampleModel reads (MDM: njoints=263, nfeats=1 for HumanML3D)
         self.cond_mask_prob = 0.1
         self.cond_mode = "action"
+        self.num_actions = 12  # as HumanAct12 (ICG draws its random labels from these)
         self.data_rep = "hml_vec"
         self.translation = True
         self.njoints = self.channels
@@ -74,9 +75,11 @@ class MockDenoiser(nn.Module):
     # -- helpers ---------------------------------------------------------------
 
     def encode_text(self, raw_text: Sequence[str]) -> torch.Tensor:
-        """Deterministic text code: one table row per string (by CRC32), float32 [B, C]."""
+        """Deterministic text code: one table row per string (by CRC32), [B, C] in the default dtype."""
         idx = [zlib.crc32(str(s).encode("utf-8")) % _TABLE for s in raw_text]
-        return self.table.detach()[torch.tensor(idx, dtype=torch.long)]
+        # in the default dtype: float64 inside the harness's float64 runs, as the sample
+        table = self.table.detach().to(torch.get_default_dtype())
+        return table[torch.tensor(idx, dtype=torch.long)]
 
     def _time_embedding(
         self, timesteps: torch.Tensor, B: int, dtype: torch.dtype
@@ -99,7 +102,9 @@ class MockDenoiser(nn.Module):
         dtype: torch.dtype,
         device: torch.device,
     ) -> torch.Tensor:
-        """Condition vector [B, C]: y['action'] (long [B] or [B,1]), y['cond'] ([B, cond_dim]) or y['text']; zero if y['uncond']."""
+        """Condition vector [B, C]: y['action'] (long [B] or [B,1]), y['cond'] ([B, cond_dim]), y['text_embed']
+        ([B, C] or [1, B, C], as encode_text gives it; MDM's cache) or y['text']; zero if y['uncond'].
+        """
         C = self.channels
         zero = torch.zeros(B, C, dtype=dtype, device=device)
         if not y or y.get("uncond", False) is True:
@@ -114,6 +119,9 @@ class MockDenoiser(nn.Module):
         if y.get("cond") is not None:
             c = torch.as_tensor(y["cond"]).to(device=device, dtype=dtype).reshape(B, -1)
             return c @ self.c_proj.to(device=device, dtype=dtype).t()
+        if y.get("text_embed") is not None:
+            e = torch.as_tensor(y["text_embed"]).to(device=device, dtype=dtype)
+            return e.reshape(B, C)
         if y.get("text") is not None:
             return self.encode_text(y["text"]).to(device=device, dtype=dtype)
         return zero

@@ -163,7 +163,7 @@ def spg(
 _spg = spg  # `sample` has an argument of the same name
 
 
-# ---------------------------------------------------------------- comparison methods (spg_motion.testbed.guidance)
+# ---------------------------------------------------------------- comparison methods (spg_motion.compare)
 
 
 def icg(
@@ -179,6 +179,27 @@ def icg(
     # one label per sample, drawn like the method under test (global generator) before the call
     labels = torch.randint(n_classes, (x0_hat.shape[0],))
     return guide(x0_hat, denoise(labels), scale)
+
+
+def random_embedding(emb: torch.Tensor) -> torch.Tensor:
+    """ICG's independent text condition: N(0, I) (float32 draws, global generator) times the sample std of all of emb; float64."""
+    e = [float(v) for v in emb.detach().reshape(-1).tolist()]
+    mean = sum(e) / len(e)
+    std = math.sqrt(sum((v - mean) ** 2 for v in e) / (len(e) - 1))
+    return torch.randn(tuple(emb.shape), dtype=torch.float32).double() * std
+
+
+def icg_embedding(
+    denoise: Callable[[torch.Tensor], torch.Tensor],
+    x0_hat: torch.Tensor,
+    scale: float,
+    emb: torch.Tensor,
+) -> torch.Tensor:
+    """ICG with an embedding condition: x0_hat + s (x0_hat - D(x_t, random_embedding(emb)))."""
+    x0_hat = _f64(x0_hat)
+    if scale == 0:
+        return x0_hat
+    return guide(x0_hat, denoise(random_embedding(emb)), scale)
 
 
 def sg(
@@ -344,13 +365,20 @@ def sample(
     pred: str = "x0",
     model_kwargs: Optional[Dict[str, Any]] = None,
     spg: Optional[Dict[str, Any]] = None,
+    weak: Optional[Dict[str, Any]] = None,
     x_T: Optional[torch.Tensor] = None,
     rescale_timesteps: bool = False,
     step_noise: bool = True,
     progress: Any = None,
     original_num_steps: Optional[int] = None,
 ) -> torch.Tensor:
-    """Reference DDPM (fixed small/large variance) or DDIM (eta=0) sampler with optional SPG; returns x_0, float64 [shape]."""
+    """Reference DDPM (fixed small/large variance) or DDIM (eta=0) sampler with optional SPG; returns x_0, float64 [shape].
+
+    weak: a comparison method instead of SPG, in the model's own output (see icg / sg):
+    {'method': 'icg', 'scale': s, 'kwargs': f} with f(model_kwargs) -> the weak call's kwargs
+    (its independent condition drawn there), or {'method': 'sg', 'scale': s, 'shift': k} with k in
+    the model's original timesteps, clipped to original_num_steps - 1.
+    """
     if method not in ("ddpm", "ddim"):
         raise ValueError("method must be 'ddpm' or 'ddim', got %r" % (method,))
     if var not in ("small", "large"):
@@ -371,6 +399,8 @@ def sample(
             )
         original_num_steps = N
     g = _spg_settings(spg)
+    if weak is not None and weak.get("method") not in ("icg", "sg"):
+        raise ValueError("weak method must be 'icg' or 'sg', got %r" % (weak,))
 
     abar = _cumprod(b)
     abar_prev = [1.0] + abar[:-1]
@@ -396,12 +426,27 @@ def sample(
         if rescale_timesteps:
             ts = ts.float() * (1000.0 / original_num_steps)
 
-        def clean(x_in: torch.Tensor) -> torch.Tensor:
-            """The model's clean prediction at x_in, at this step's noise level."""
-            out = _f64(model(x_in, ts, **kwargs))
+        def clean(x_in: torch.Tensor, at=None, kw=None) -> torch.Tensor:
+            """The model's clean prediction at x_in (told timesteps `at`, with kwargs kw), at this step's abar."""
+            out = _f64(
+                model(x_in, ts if at is None else at, **(kwargs if kw is None else kw))
+            )
             return out if pred == "x0" else _to_x0(x_in, out, ab)
 
         x0 = clean(x)
+        if weak is not None and weak["scale"] != 0:
+            # ICG, SG: the same x_t, so guiding x0 = guiding the model's own output
+            if weak["method"] == "icg":
+                w = clean(x, kw=weak["kwargs"](kwargs))
+            else:
+                last = original_num_steps - 1
+                at = torch.full(
+                    (B,), min(tmap[t] + int(weak["shift"]), last), dtype=torch.long
+                )
+                if rescale_timesteps:
+                    at = at.float() * (1000.0 / original_num_steps)
+                w = clean(x, at=at)
+            x0 = guide(x0, w, weak["scale"])
         if (
             g is not None
             and g["scale"] != 0

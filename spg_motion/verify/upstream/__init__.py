@@ -25,13 +25,13 @@ import sys
 import tempfile
 from typing import Dict, List, Optional, Sequence, Tuple
 
-from spg_motion.patches import PINS, ROOT, patch_file
+from spg_motion.patches import PINS, ROOT, compare_patch_file, patch_file
 from spg_motion.verify.table import Row
 
 __all__ = ["PINS", "UpstreamError", "run", "check_checkout", "prepare", "patch_file"]
 
 PREFIX = "SPGROW "
-ROLES = ("base", "patched")
+ROLES = ("base", "patched", "compare")
 
 
 class UpstreamError(Exception):
@@ -140,9 +140,9 @@ def _copy_tracked(src: str, dst: str) -> int:
     return n
 
 
-def _apply(name: str, tree: str) -> Optional[str]:
-    """git apply spg_motion/patches/NAME.patch in tree (check first); None on success, else the reason."""
-    patch = patch_file(name)
+def _apply(name: str, tree: str, patch: Optional[str] = None) -> Optional[str]:
+    """git apply patch (default spg_motion/patches/NAME.patch) in tree (check first); None on success, else the reason."""
+    patch = patch or patch_file(name)
     if not os.path.isfile(patch):
         return "no patch file %s" % patch
     # Never let git find a repository above the temporary tree.
@@ -175,6 +175,18 @@ def prepare(name: str, path: str, dest: str) -> Tuple[str, str, Optional[str]]:
         os.makedirs(tree)
         _copy_tracked(path, tree)
     return base, patched, _apply(name, patched)
+
+
+def prepare_compare(
+    name: str, patched: str, dest: str
+) -> Tuple[Optional[str], Optional[str]]:
+    """A copy of the patched tree with the comparison patch on top: (tree or None without one, error or None)."""
+    patch = compare_patch_file(name)
+    if not os.path.isfile(patch):
+        return None, None
+    tree = os.path.join(dest, "compare")
+    shutil.copytree(patched, tree, symlinks=True)
+    return tree, _apply(name, tree, patch)
 
 
 def _parse(stdout: str) -> List[Row]:
@@ -274,9 +286,24 @@ def run(
             return [
                 Row("%s: %s" % (name, r.check), r.cases, r.err, r.tol) for r in rows
             ]
+        compare, cerr = prepare_compare(name, patched, os.path.join(tmp, "trees"))
+        if compare is not None:
+            rows.append(
+                Row(
+                    "comparison patch applies on top (git apply, no fuzz)",
+                    1,
+                    float(cerr is not None),
+                    0.0,
+                )
+            )
+            if cerr is not None:
+                sys.stderr.write(cerr + "\n")
         work = os.path.join(tmp, "work")
         os.makedirs(work)
-        for role, tree in zip(ROLES, (base, patched)):
+        trees = [(ROLES[0], base), (ROLES[1], patched)]
+        if compare is not None and cerr is None:
+            trees.append((ROLES[2], compare))
+        for role, tree in trees:
             if role != ROLES[0] and any(not r.ok for r in rows):
                 rows.append(
                     Row("%s child skipped (an earlier step failed)" % role, 1, 1.0, 0.0)

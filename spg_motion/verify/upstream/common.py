@@ -49,14 +49,21 @@ def shim_np_float() -> None:
 
 
 def by_role(
-    role: str, base: Callable[[], List[Row]], patched: Callable[[], List[Row]]
+    role: str,
+    base: Callable[[], List[Row]],
+    patched: Callable[[], List[Row]],
+    compare: Optional[Callable[[], List[Row]]] = None,
 ) -> Iterator[Row]:
-    """The rows of base() for role 'base', of patched() for 'patched'; ValueError otherwise."""
+    """The rows of base() for role 'base', of patched() for 'patched', of compare() for 'compare'
+    (the tree with the comparison patch on top of the SPG patch); ValueError otherwise.
+    """
     if role == "base":
         return iter(base())
     if role == "patched":
         return iter(patched())
-    raise ValueError("role must be 'base' or 'patched', got %r" % role)
+    if role == "compare" and compare is not None:
+        return iter(compare())
+    raise ValueError("role must be 'base', 'patched' or 'compare', got %r" % role)
 
 
 def save_base(work: str, name: str, saved: Any) -> None:

@@ -32,17 +32,15 @@ quaternion module at import) is shimmed in this process only.
 """
 
 import argparse
-import contextlib
-import json
 import math
 import os
 import sys
-from typing import Any, Callable, Dict, Iterator, List, Optional, Sequence, Tuple
+from typing import Any, Callable, Dict, Iterator, List, Sequence, Tuple
 
 import torch
 
 from spg_motion.verify.table import Row
-from spg_motion.verify.upstream import common, stubs
+from spg_motion.verify.upstream import common, gdconfig, methods, stubs
 
 B, NFEATS, T, STEPS = 3, 263, 196, 1000
 SHAPE = (B, NFEATS, 1, T)
@@ -225,81 +223,20 @@ def child(role: str, tree: str, work: str) -> Iterator[Row]:
     stubs.install(
         "spacy", "clip", "einops", "smplx", *stubs.missing("scipy", "matplotlib")
     )
-    return common.by_role(role, lambda: _base(work), lambda: _patched(tree, work))
+    return common.by_role(
+        role,
+        lambda: _base(work),
+        lambda: _patched(tree, work),
+        lambda: methods.rows(_upstream(work), tree),
+    )
 
 
 # ---------------------------------------------------------------- CondMDI plumbing
 
 
-def _use_timesteps(spacing) -> List[int]:
-    """The kept original steps of a respacing, computed here ([n]: evenly rounded; 'ddim100': stride 10)."""
-    if spacing == "ddim100":
-        return list(range(0, STEPS, STEPS // 100))
-    n = spacing[0]
-    if n == STEPS:
-        return list(range(STEPS))
-    stride = (STEPS - 1) / (n - 1)
-    return [int(round(k * stride)) for k in range(n)]
-
-
-def _diffusion(case: Dict[str, Any], spg: Optional[Tuple[float, int, float, float]]):
-    """CondMDI's SpacedDiffusion as create_gaussian_diffusion builds it; spg = patched config fields."""
-    from diffusion import gaussian_diffusion as gd
-    from diffusion.respace import DiffusionConfig, SpacedDiffusion, space_timesteps
-
-    conf = dict(
-        betas=gd.get_named_beta_schedule("cosine", STEPS, 1.0),
-        model_mean_type=(
-            gd.ModelMeanType.EPSILON if case.get("eps") else gd.ModelMeanType.START_X
-        ),
-        model_var_type=gd.ModelVarType.FIXED_SMALL,
-        loss_type=gd.LossType.MSE,
-        rescale_timesteps=False,
-        clip_range=6.0,
-        fp16=bool(case.get("fp16")),
-        abs_3d=True,
-    )
-    if spg is not None:
-        conf.update(
-            spg_scale=spg[0], spg_kernel=spg[1], spg_start=spg[2], spg_stop=spg[3]
-        )
-    return SpacedDiffusion(
-        use_timesteps=space_timesteps(STEPS, case["spacing"]),
-        conf=DiffusionConfig(**conf),
-    )
-
-
-class _Autocast:
-    """Recording stand-in of torch.cuda.amp.autocast (CPU has none): tracks the active context."""
-
-    stack = []  # type: List[bool]
-
-    def __init__(self, enabled: bool = True) -> None:
-        self.enabled = enabled
-
-    def __enter__(self):
-        _Autocast.stack.append(bool(self.enabled))
-        return self
-
-    def __exit__(self, *exc):
-        _Autocast.stack.pop()
-        return False
-
-
-@contextlib.contextmanager
-def _recording_amp(on: bool):
-    """Replace gaussian_diffusion's ``amp`` (torch.cuda.amp) by the recording stand-in inside the block."""
-    from diffusion import gaussian_diffusion as gd
-
-    if not on:
-        yield
-        return
-    old = gd.amp
-    gd.amp = argparse.Namespace(autocast=_Autocast)
-    try:
-        yield
-    finally:
-        gd.amp = old
+def _diffusion(case: Dict[str, Any], spg: gdconfig.Settings):
+    """CondMDI's SpacedDiffusion as create_gaussian_diffusion builds it."""
+    return gdconfig.diffusion(case, spg, bool(case.get("eps")))
 
 
 class _Mock(common.LoggingMock):
@@ -315,7 +252,7 @@ class _Mock(common.LoggingMock):
         self.cond_mode = "text"  # what CondMDI's ClassifierFreeSampleModel accepts
 
     def record(self, x):
-        return (bool(_Autocast.stack) and _Autocast.stack[-1],)
+        return (gdconfig.in_autocast(),)
 
     def forward(self, x, timesteps, y=None, obs_x0=None, obs_mask=None):
         if self.keyframe_conditioned:
@@ -412,7 +349,7 @@ def _sample(diffusion, case: Dict[str, Any], seed: int):
         else diffusion.ddim_sample_loop
     )
     torch.manual_seed(seed)
-    with _recording_amp(bool(case.get("fp16"))):
+    with gdconfig.recording_amp(bool(case.get("fp16"))):
         out = loop(
             model,
             SHAPE,
@@ -433,27 +370,12 @@ def _seed(i: int) -> int:
     return 3000 + i
 
 
-def _grad_ratio_err(diffusion_on, diffusion_off, scale: float) -> float:
-    """One p_mean_variance at a mid step with grad: |d(w.pred_xstart)/dx (SPG) - (1+s) d(..)/dx (off)| / max."""
-    case = CASES[0]
-    n = diffusion_off.num_timesteps
-    g = torch.Generator()
-    g.manual_seed(9)
-    x0 = torch.randn(SHAPE, generator=g)
-    w = torch.randn(SHAPE, generator=g)
-    t = torch.full((B,), n // 2, dtype=torch.long)
-    grads = []
-    for d in (diffusion_on, diffusion_off):
-        model, _ = _model(case)
-        x = x0.clone().requires_grad_()
-        torch.manual_seed(3)
-        with torch.enable_grad():
-            out = d.p_mean_variance(
-                model, x, t, clip_denoised=False, model_kwargs=_kwargs(case)
-            )
-            grads.append(torch.autograd.grad((w * out["pred_xstart"]).sum(), x)[0])
-    want = (1 + scale) * grads[1]
-    return float((grads[0] - want).abs().max() / want.abs().max())
+def _grad_ratio_err(case: Dict[str, Any], diffusion_on, diffusion_off) -> float:
+    """gdconfig.grad_ratio_err of the case's model."""
+    fresh = lambda: (_model(case)[0], _kwargs(case))  # noqa: E731
+    return gdconfig.grad_ratio_err(
+        fresh, SHAPE, diffusion_on, diffusion_off, case["spg"][0]
+    )
 
 
 # ---------------------------------------------------------------- role base
@@ -474,7 +396,7 @@ def _base(work: str) -> List[Row]:
         )
     case = CASES[0]
     on = enable_spg(_diffusion(case, None), *case["spg"])
-    saved["grad"] = _grad_ratio_err(on, _diffusion(case, None), case["spg"][0])
+    saved["grad"] = _grad_ratio_err(case, on, _diffusion(case, None))
     saved["host_reads_off"] = saved["host_reads_adapter"] = 0
     for i, case in _host_cases():
         for key, d in (
@@ -500,7 +422,7 @@ def _schedule(case: Dict[str, Any]):
     from spg_motion.verify import reference as ref
 
     betas, tmap = ref.respace(
-        ref.betas_for("cosine", STEPS), _use_timesteps(case["spacing"])
+        ref.betas_for("cosine", STEPS), gdconfig.use_timesteps(case["spacing"])
     )
     abar, run = [], 1.0
     for b in betas:
@@ -654,7 +576,7 @@ def _step_errs(case: Dict[str, Any], diffusion) -> Dict[str, float]:
         model, _ = _model(case)
         kw = _kwargs(case)
         torch.manual_seed(50 + k)
-        with torch.no_grad(), _recording_amp(bool(case.get("fp16"))):
+        with torch.no_grad(), gdconfig.recording_amp(bool(case.get("fp16"))):
             got = diffusion.p_mean_variance(
                 model, x, ts, clip_denoised=False, model_kwargs=kw
             )["pred_xstart"]
@@ -912,7 +834,7 @@ def _grad_row(base: Dict[str, Any]) -> Row:
     """The weak term is detached: d pred_xstart / dx == (1 + s) * unguided, patch and adapter."""
     case = CASES[0]
     on, off = _diffusion(case, case["spg"]), _diffusion(case, None)
-    err = max(_grad_ratio_err(on, off, case["spg"][0]), base["grad"])
+    err = max(_grad_ratio_err(case, on, off), base["grad"])
     return Row(
         "SPG on: weak term detached, d pred_xstart/dx = (1+s) x unguided (patch, adapter)",
         2,
@@ -950,20 +872,11 @@ def _write_model_dirs(work: str) -> Dict[str, str]:
         ),
         "ddim": dict(predict_xstart=True, abs_3d=True, use_ddim=True),
     }
-    paths = {}
-    for name, d in models.items():
-        folder = os.path.join(work, "condmdi-" + name)
-        os.makedirs(folder, exist_ok=True)
-        with open(os.path.join(folder, "args.json"), "w") as f:
-            json.dump(d, f)
-        paths[name] = os.path.join(folder, "model000000000.pt")  # never loaded
-    return paths
+    return gdconfig.write_model_dirs(work, "condmdi-", models)
 
 
 def _cli_rows(work: str) -> List[Row]:
     """Flags through CondMDI's parser_util into create_gaussian_diffusion; names; bad values; absent = off."""
-    from diffusion import gaussian_diffusion as gd
-    from diffusion.respace import DiffusionConfig, SpacedDiffusion
     from utils import parser_util
     from utils.model_util import create_gaussian_diffusion
 
@@ -1008,16 +921,13 @@ def _cli_rows(work: str) -> List[Row]:
             side_err += int(name in fields)
 
     # The checks' schedules are create_gaussian_diffusion's (1000 steps; 'ddim100' with --use_ddim).
-    sched_err = 0
-    for model, spacing in (("model", [STEPS]), ("ddim", "ddim100")):
-        d = create_gaussian_diffusion(common.parse("generate_args", paths[model], []))
-        mine = _diffusion(dict(spacing=spacing), None)
-        sched_err += int(
-            list(d.timestep_map) != list(mine.timestep_map)
-            or (d.alphas_cumprod != mine.alphas_cumprod).any()
-            or list(mine.timestep_map) != _use_timesteps(spacing)
-            or d.model_mean_type != gd.ModelMeanType.START_X
-        )
+    sched_err = gdconfig.schedule_err(
+        create_gaussian_diffusion,
+        common.parse,
+        dict(full=m, ddim=paths["ddim"]),
+        lambda spacing: _diffusion(dict(spacing=spacing), None),
+        mean_type="START_X",
+    )
 
     # Output and log names carry the SPG settings (spg_name; the entry points append it).
     names = [
@@ -1054,28 +964,7 @@ def _cli_rows(work: str) -> List[Row]:
     absent = common.absent_err(os.path.join(work, "condmdi-train"), old)
 
     # Bad config values of the patched GaussianDiffusion name the field.
-    case = dict(spacing=[50])
-    kw_err = common.value_error_err(
-        lambda spg: _diffusion(case, spg),
-        [
-            ((0.1, 4, 0.0, 1.0), "spg_kernel"),
-            ((0.1, 5, 0.0, 1.5), "spg_stop"),
-            ((float("inf"), 5, 0.0, 1.0), "spg_scale"),
-            ((0.1, 5, 0.7, 0.2), "spg_start"),
-        ],
-    )
-    try:  # learned variances are not supported with SPG on (CondMDI never learns them)
-        SpacedDiffusion(
-            [0, 1],
-            DiffusionConfig(
-                betas=gd.get_named_beta_schedule("cosine", 2),
-                model_var_type=gd.ModelVarType.LEARNED_RANGE,
-                spg_scale=0.1,
-            ),
-        )
-        kw_err += 1
-    except ValueError as e:
-        kw_err += int("spg_scale" not in str(e))
+    kw_err = gdconfig.config_err(lambda spg: _diffusion(dict(spacing=[50]), spg))
     return [
         Row(
             "flags parse (%s) and reach the diffusion" % "/".join(PARSERS),
@@ -1107,3 +996,175 @@ def _fields(cls) -> Sequence[Any]:
     import dataclasses
 
     return dataclasses.fields(cls)
+
+
+# ---------------------------------------------------------------- role compare (ICG, SG, SAG's noise)
+
+
+def _ccase(name, method, settings, **kw) -> methods.Case:
+    """A compare case; extra: this harness's case keys (kind, loop, spacing, cfg, eps, fp16)."""
+    extra = dict(name=name, **kw)
+    return methods.Case(
+        name, method, settings, cfg=bool(kw.get("cfg")), grad=True, extra=extra
+    )
+
+
+COMPARE = [
+    _ccase(
+        "icg t2m ddpm50",
+        "icg",
+        dict(icg_scale=0.5),
+        kind="t2m",
+        loop="ddpm",
+        spacing=[50],
+    ),
+    _ccase(
+        "icg t2m ddpm50+cfg",
+        "icg",
+        dict(icg_scale=1.0),
+        kind="t2m",
+        loop="ddpm",
+        spacing=[50],
+        cfg=True,
+    ),
+    _ccase(
+        "icg keyframe ddim100 fp16 (keyframes kept)",
+        "icg",
+        dict(icg_scale=0.5),
+        kind="keyframe",
+        loop="ddim",
+        spacing="ddim100",
+        fp16=True,
+    ),
+    _ccase(
+        "sg t2m ddpm on ddim100 (dt 40 of 1000)",
+        "sg",
+        dict(sg_scale=0.3, sg_shift=40),
+        kind="t2m",
+        loop="ddpm",
+        spacing="ddim100",
+    ),
+    _ccase(
+        "sg keyframe ddpm50+cfg eps",
+        "sg",
+        dict(sg_scale=0.3, sg_shift=20),
+        kind="keyframe",
+        loop="ddpm",
+        spacing=[50],
+        cfg=True,
+        eps=True,
+    ),
+    _ccase(
+        "spg posterior t2m ddpm50+cfg",
+        "spg_posterior",
+        dict(spg_scale=0.25, spg_noise="posterior"),
+        kind="t2m",
+        loop="ddpm",
+        spacing=[50],
+        cfg=True,
+        spg_kernel=3,
+    ),
+]
+
+
+def _csample(d, case: methods.Case, seed: int):
+    """One CondMDI loop of a compare case: (sample, [(original timestep, grad enabled)])."""
+    out, log = _sample(d, case.extra, seed)
+    return out, [(t, g) for t, g, _ in _steps(log)]
+
+
+def _creference(case: methods.Case, seed: int) -> torch.Tensor:
+    """spg_motion.verify.reference.sample with the case's method (float64)."""
+    c = case.extra
+    model, mock = _model(c, reference=True)
+    pred = "eps" if c.get("eps") else "x0"
+    kwargs = lambda: _kwargs(c)  # noqa: E731
+    return gdconfig.reference_sample(
+        case, seed, model, mock, SHAPE, kwargs, pred, LENGTHS, T
+    )
+
+
+def _upstream(work: str) -> methods.Upstream:
+    """CondMDI for the shared compare rows (its loops run the model with grad: every case checks)."""
+    base = common.load_base(work, "condmdi")
+    plain = [c for c in CASES if "impute" not in c and not c.get("recg")]
+
+    def off_runs():
+        out = []
+        for i, case in enumerate(CASES):
+            if case in plain:
+                got, log = _sample(_diffusion(case, None), case, _seed(i))
+                out.append((case["name"], got, [(t, g) for t, g, _ in _steps(log)]))
+        return out
+
+    return methods.Upstream(
+        name="condmdi",
+        cases=COMPARE,
+        diffusion=lambda case, settings: _diffusion(case.extra, settings),
+        sample=_csample,
+        reference=_creference,
+        float64=common.float64_sampling,
+        calls_per_step=lambda case: 2 if case.cfg else 1,
+        steps=lambda d: (d.timestep_map[::-1], d.original_num_steps),
+        f32_tol=LOOP_TOL_AMPLIFIED,
+        off_runs=off_runs,
+        base_off={
+            c["name"]: (
+                base[c["name"]]["off"][0],
+                [(t, g) for t, g, _ in base[c["name"]]["off"][1]],
+            )
+            for c in plain
+        },
+        cli=lambda: _compare_cli(work),
+    )
+
+
+def _compare_cli(work: str) -> List[Row]:
+    """ICG / SG / SAG's-noise flags through CondMDI's dataclass parsers."""
+    from utils import parser_util
+    from utils.model_util import create_gaussian_diffusion
+
+    paths = _write_model_dirs(os.path.join(work, "compare"))
+    m = paths["model"]
+    good = [
+        ("generate_args", ["--icg_scale", "0.5"], dict(icg_scale=0.5)),
+        (
+            "cond_synt_args",
+            ["--sg_scale", "0.3", "--sg_shift", "40"],
+            dict(sg_scale=0.3, sg_shift=40),
+        ),
+        (
+            "our_eval_args",
+            ["--spg_preset", "gmd", "--spg_noise", "posterior"],
+            dict(spg_noise="posterior"),
+        ),
+        ("eval_args", ["--icg_preset", "mdm-a2m"], dict(icg_scale=0.5)),
+    ]
+    bad = [
+        (
+            "generate_args",
+            ["--spg_preset", "gmd", "--icg_scale", "0.5"],
+            "--spg_scale and --icg_scale",
+        ),
+        (
+            "our_eval_args",
+            ["--icg_scale", "0.5", "--sg_scale", "1", "--sg_shift", "2"],
+            "--icg_scale and --sg_scale",
+        ),
+        ("cond_synt_args", ["--sg_scale", "0.3"], "--sg_shift"),
+        ("generate_args", ["--spg_noise", "pink"], "--spg_noise"),
+    ]
+    with common.argv(["train", "--save_dir", os.path.join(work, "train-compare")]):
+        train = parser_util.train_args()
+
+    def kwargs(kw):
+        return _diffusion(dict(spacing=[50]), dict(methods.OFF, **kw))
+
+    return methods.cli_rows(
+        good,
+        bad,
+        lambda parser, flags: common.parse(parser, m, flags),
+        create_gaussian_diffusion,
+        [train, common.old_args(m)],
+        kwargs,
+    )

@@ -35,11 +35,12 @@ from typing import Any, Dict, Iterator, List, Optional, Sequence, Tuple
 import torch
 
 from spg_motion.verify.table import Row
-from spg_motion.verify.upstream import common, stubs
+from spg_motion.verify.upstream import common, gdconfig, methods, stubs
 
 B, T, STEPS = 2, 196, 1000
 LENGTHS = [120, 196]
 ACTIONS = [3, 17]
+TEXTS = ["a person walks in a circle", "a person jumps forward"]
 CFG_SCALE = [
     2.5,
     1.5,
@@ -172,74 +173,25 @@ def child(role: str, tree: str, work: str) -> Iterator[Row]:
     # (matplotlib, seaborn, PIL: imported by sample/generate.py and eval/eval_humanml_condition.py)
     optional = stubs.missing("scipy", "matplotlib", "mpl_toolkits", "seaborn", "PIL")
     stubs.install("spacy", "clip", "einops", "smplx", *optional)
-    return common.by_role(role, lambda: _base(work), lambda: _patched(tree, work))
+    return common.by_role(
+        role,
+        lambda: _base(work),
+        lambda: _patched(tree, work),
+        lambda: methods.rows(_upstream(work), tree),
+    )
 
 
 # ---------------------------------------------------------------- GMD plumbing
 
 
-def _diffusion(case: Dict[str, Any], spg: Optional[Tuple[float, int, float, float]]):
-    """GMD's SpacedDiffusion as create_gaussian_diffusion builds it; spg = patched config fields."""
-    from diffusion import gaussian_diffusion as gd
-    from diffusion.respace import DiffusionConfig, SpacedDiffusion, space_timesteps
-
+def _diffusion(case: Dict[str, Any], spg: gdconfig.Settings):
+    """GMD's SpacedDiffusion as create_gaussian_diffusion builds it (eps for trajectory models)."""
     eps = case["kind"] != "motion"
-    conf = dict(
-        betas=gd.get_named_beta_schedule("cosine", STEPS, 1.0),
-        model_mean_type=gd.ModelMeanType.EPSILON if eps else gd.ModelMeanType.START_X,
-        model_var_type=gd.ModelVarType.FIXED_SMALL,
-        loss_type=gd.LossType.MSE,
-        rescale_timesteps=False,
-        clip_range=6.0,
-        fp16=bool(case.get("fp16")),
-        traj_only=eps,
-        abs_3d=True,
-    )
-    if spg is not None:
-        conf.update(
-            spg_scale=spg[0], spg_kernel=spg[1], spg_start=spg[2], spg_stop=spg[3]
-        )
-    return SpacedDiffusion(
-        use_timesteps=space_timesteps(STEPS, case["spacing"]),
-        conf=DiffusionConfig(**conf),
-    )
-
-
-class _Autocast:
-    """Recording stand-in of torch.cuda.amp.autocast (CPU has none): tracks the active context."""
-
-    stack = []  # type: List[bool]
-
-    def __init__(self, enabled: bool = True) -> None:
-        self.enabled = enabled
-
-    def __enter__(self):
-        _Autocast.stack.append(bool(self.enabled))
-        return self
-
-    def __exit__(self, *exc):
-        _Autocast.stack.pop()
-        return False
-
-
-@contextlib.contextmanager
-def _recording_amp(on: bool):
-    """Replace gaussian_diffusion's ``amp`` (torch.cuda.amp) by the recording stand-in inside the block."""
-    from diffusion import gaussian_diffusion as gd
-
-    if not on:
-        yield
-        return
-    old = gd.amp
-    gd.amp = argparse.Namespace(autocast=_Autocast)
-    try:
-        yield
-    finally:
-        gd.amp = old
+    return gdconfig.diffusion(case, spg, eps, traj_only=eps)
 
 
 _ATTRS = ("cond_mask_prob", "rot2xyz", "translation", "njoints", "nfeats", "data_rep")
-_ATTRS += ("cond_mode",)  # what GMD's ClassifierFreeSampleModel reads from its model
+_ATTRS += ("cond_mode", "encode_text")  # what GMD's ClassifierFreeSampleModel, ICG read
 
 
 class _Wrapper(torch.nn.Module):
@@ -298,7 +250,7 @@ class _LoggingMock(common.LoggingMock):
     """Logs (timesteps, grad enabled, inside an enabled autocast, float32 input) per call, no host read."""
 
     def record(self, x):
-        return (bool(_Autocast.stack) and _Autocast.stack[-1], x.dtype == torch.float32)
+        return (gdconfig.in_autocast(), x.dtype == torch.float32)
 
 
 def _model(case: Dict[str, Any], reference: bool = False):
@@ -308,6 +260,8 @@ def _model(case: Dict[str, Any], reference: bool = False):
     """
     kind = case["kind"]
     mock = _LoggingMock(CHANNELS[kind], pred="x0", layout="bcft", seed=MOCK_SEED[kind])
+    if case.get("text"):
+        mock.cond_mode = "text"
     mock.eval()
     model = mock if kind == "motion" else _EpsFromX0(mock)
     if reference:
@@ -331,14 +285,14 @@ def _model(case: Dict[str, Any], reference: bool = False):
 
 
 def _kwargs(case: Dict[str, Any]) -> Dict[str, Any]:
-    """model_kwargs as GMD's collate builds them: y with mask [B,1,1,T], lengths, action (+ CFG scale)."""
+    """model_kwargs as GMD's collate builds them: y with mask [B,1,1,T], lengths, action or text (+ CFG scale)."""
     from spg_motion.verify.mocks import make_mask
 
-    y = {
-        "mask": make_mask(LENGTHS, T),
-        "lengths": torch.tensor(LENGTHS),
-        "action": torch.tensor(ACTIONS),
-    }
+    y = {"mask": make_mask(LENGTHS, T), "lengths": torch.tensor(LENGTHS)}
+    if case.get("text"):  # GMD's models are text-conditioned (the compare cases)
+        y["text"] = list(TEXTS)
+    else:
+        y["action"] = torch.tensor(ACTIONS)
     if case.get("cfg"):
         y["scale"] = torch.tensor(CFG_SCALE)
     return {"y": y}
@@ -377,7 +331,7 @@ def _sample(diffusion, case: Dict[str, Any], seed: int, model=None):
         else diffusion.ddim_sample_loop
     )
     torch.manual_seed(seed)
-    with _recording_amp(bool(case.get("fp16"))):
+    with gdconfig.recording_amp(bool(case.get("fp16"))):
         out = loop(
             model,
             _shape(case),
@@ -399,26 +353,11 @@ def _seed(i: int) -> int:
 
 
 def _grad_ratio_err(case: Dict[str, Any], diffusion_on, diffusion_off) -> float:
-    """One p_mean_variance at a mid step with grad: |d(w.pred_xstart)/dx (SPG) - (1+s) d(..)/dx (off)| / max."""
-    scale = case["spg"][0]
-    n = diffusion_off.num_timesteps
-    g = torch.Generator()
-    g.manual_seed(9)
-    x0 = torch.randn(_shape(case), generator=g)
-    w = torch.randn(_shape(case), generator=g)
-    t = torch.full((B,), n // 2, dtype=torch.long)
-    grads = []
-    for d in (diffusion_on, diffusion_off):
-        model, _ = _model(case)
-        x = x0.clone().requires_grad_()
-        torch.manual_seed(3)
-        with torch.enable_grad():
-            out = d.p_mean_variance(
-                model, x, t, clip_denoised=False, model_kwargs=_kwargs(case)
-            )
-            grads.append(torch.autograd.grad((w * out["pred_xstart"]).sum(), x)[0])
-    want = (1 + scale) * grads[1]
-    return float((grads[0] - want).abs().max() / want.abs().max())
+    """gdconfig.grad_ratio_err of the case's model."""
+    fresh = lambda: (_model(case)[0], _kwargs(case))  # noqa: E731
+    return gdconfig.grad_ratio_err(
+        fresh, _shape(case), diffusion_on, diffusion_off, case["spg"][0]
+    )
 
 
 # ---------------------------------------------------------------- role base
@@ -462,17 +401,6 @@ def _grad_cases() -> List[Dict[str, Any]]:
 # ---------------------------------------------------------------- role patched
 
 
-def _use_timesteps(spacing) -> List[int]:
-    """The kept original steps of a GMD respacing, computed here ([50]: evenly rounded; 'ddim100': stride 10)."""
-    if spacing == "ddim100":
-        return list(range(0, STEPS, STEPS // 100))
-    n = spacing[0]
-    if n == STEPS:
-        return list(range(STEPS))
-    stride = (STEPS - 1) / (n - 1)
-    return [int(round(k * stride)) for k in range(n)]
-
-
 def _reference(case: Dict[str, Any], seed: int, spg: bool = True) -> torch.Tensor:
     """spg_motion.verify.reference.sample for the case, SPG on (or off), float64; two-head = its first head."""
     from spg_motion.verify import reference as ref
@@ -480,7 +408,7 @@ def _reference(case: Dict[str, Any], seed: int, spg: bool = True) -> torch.Tenso
 
     scale, kernel, start, stop = case["spg"]
     betas, tmap = ref.respace(
-        ref.betas_for("cosine", STEPS), _use_timesteps(case["spacing"])
+        ref.betas_for("cosine", STEPS), gdconfig.use_timesteps(case["spacing"])
     )
     model, _ = _model(case, reference=True)
     torch.manual_seed(seed)
@@ -519,7 +447,7 @@ def _step_err(case: Dict[str, Any], diffusion) -> float:
 
     scale, kernel, start, stop = case["spg"]
     n = diffusion.num_timesteps
-    tmap = _use_timesteps(case["spacing"])
+    tmap = gdconfig.use_timesteps(case["spacing"])
     sqrt_a, sqrt_1ma = _sqrt_abar()
     eps = case["kind"] != "motion"
     err = 0.0
@@ -531,7 +459,7 @@ def _step_err(case: Dict[str, Any], diffusion) -> float:
         ts = torch.full((B,), t, dtype=torch.long)
         model, _ = _model(case)
         torch.manual_seed(50 + k)
-        with torch.no_grad(), _recording_amp(bool(case.get("fp16"))):
+        with torch.no_grad(), gdconfig.recording_amp(bool(case.get("fp16"))):
             got = diffusion.p_mean_variance(
                 model, x, ts, clip_denoised=False, model_kwargs=_kwargs(case)
             )["pred_xstart"]
@@ -742,14 +670,7 @@ def _write_model_dirs(work: str) -> Dict[str, str]:
         "traj": dict(predict_xstart=False, abs_3d=True, traj_only=True),
         "ddim": dict(predict_xstart=True, abs_3d=True, use_ddim=True),
     }
-    paths = {}
-    for name, d in models.items():
-        folder = os.path.join(work, "gmd-model-" + name)
-        os.makedirs(folder, exist_ok=True)
-        with open(os.path.join(folder, "args.json"), "w") as f:
-            json.dump(d, f)
-        paths[name] = os.path.join(folder, "model000000000.pt")  # never loaded
-    return paths
+    return gdconfig.write_model_dirs(work, "gmd-model-", models)
 
 
 def _parse(parser: str, argv_model: str, flags: Sequence[str], model_path=None):
@@ -759,7 +680,6 @@ def _parse(parser: str, argv_model: str, flags: Sequence[str], model_path=None):
 
 def _cli_rows(work: str) -> List[Row]:
     """Flags through GMD's parser_util into create_gaussian_diffusion; schedules; names; bad values; absent = off."""
-    from diffusion import gaussian_diffusion as gd
     from utils import parser_util
     from utils.model_util import create_gaussian_diffusion
 
@@ -826,15 +746,12 @@ def _cli_rows(work: str) -> List[Row]:
         bad_good += int(not ok)
 
     # The checks' schedules are create_gaussian_diffusion's (1000 steps; 'ddim100' with --use_ddim).
-    sched_err = 0
-    for model, spacing in (("motion", [STEPS]), ("ddim", "ddim100")):
-        d = create_gaussian_diffusion(_parse("generate_args", paths[model], []))
-        mine = _diffusion(dict(kind="motion", spacing=spacing), None)
-        sched_err += int(
-            list(d.timestep_map) != list(mine.timestep_map)
-            or (d.alphas_cumprod != mine.alphas_cumprod).any()
-            or list(mine.timestep_map) != _use_timesteps(spacing)
-        )
+    sched_err = gdconfig.schedule_err(
+        create_gaussian_diffusion,
+        _parse,
+        dict(full=m, ddim=paths["ddim"]),
+        lambda spacing: _diffusion(dict(kind="motion", spacing=spacing), None),
+    )
 
     # Output and log names carry the SPG settings (spg_name, used by generate and both evals).
     names = [
@@ -876,30 +793,9 @@ def _cli_rows(work: str) -> List[Row]:
     absent = common.absent_err(os.path.join(work, "gmd-train"), old)
 
     # Bad config values of the patched GaussianDiffusion name the field.
-    case = dict(kind="motion", spacing=[50])
-    kw_err = common.value_error_err(
-        lambda spg: _diffusion(case, spg),
-        [
-            ((0.1, 4, 0.0, 1.0), "spg_kernel"),
-            ((0.1, 5, 0.0, 1.5), "spg_stop"),
-            ((float("inf"), 5, 0.0, 1.0), "spg_scale"),
-            ((0.1, 5, 0.7, 0.2), "spg_start"),
-        ],
+    kw_err = gdconfig.config_err(
+        lambda spg: _diffusion(dict(kind="motion", spacing=[50]), spg)
     )
-    try:  # learned variances are not supported with SPG on (GMD never learns them)
-        from diffusion.respace import DiffusionConfig, SpacedDiffusion
-
-        SpacedDiffusion(
-            [0, 1],
-            DiffusionConfig(
-                betas=gd.get_named_beta_schedule("cosine", 2),
-                model_var_type=gd.ModelVarType.LEARNED_RANGE,
-                spg_scale=0.1,
-            ),
-        )
-        kw_err += 1
-    except ValueError as e:
-        kw_err += int("spg_scale" not in str(e))
     return [
         Row(
             "flags parse (generate_args/eval_args) and --spg_* reach the --model_path model's "
@@ -1219,3 +1115,221 @@ def _entry_rows(work: str, base: Dict[Any, Any]) -> List[Row]:
             0.0,
         ),
     ]
+
+
+# ---------------------------------------------------------------- role compare (ICG, SG, SAG's noise)
+
+
+def _ccase(name, method, settings, **kw) -> methods.Case:
+    """A compare case; extra: this harness's case keys (kind, loop, spacing, cfg, fp16, ...)."""
+    extra = dict(name=name, text=True, **kw)
+    return methods.Case(
+        name, method, settings, cfg=bool(kw.get("cfg")), grad=True, extra=extra
+    )
+
+
+COMPARE = [
+    _ccase(
+        "icg motion ddim100",
+        "icg",
+        dict(icg_scale=0.5),
+        kind="motion",
+        loop="ddim",
+        spacing="ddim100",
+    ),
+    _ccase(
+        "icg motion ddpm50+cfg",
+        "icg",
+        dict(icg_scale=1.0),
+        kind="motion",
+        loop="ddpm",
+        spacing=[50],
+        cfg=True,
+    ),
+    _ccase(
+        "icg traj eps ddim100+cfg fp16",
+        "icg",
+        dict(icg_scale=0.5),
+        kind="traj",
+        loop="ddim",
+        spacing="ddim100",
+        cfg=True,
+        fp16=True,
+    ),
+    _ccase(
+        "sg motion ddim100 (dt 40 of 1000)",
+        "sg",
+        dict(sg_scale=0.3, sg_shift=40),
+        kind="motion",
+        loop="ddim",
+        spacing="ddim100",
+    ),
+    _ccase(
+        "sg traj eps ddpm50+cfg",
+        "sg",
+        dict(sg_scale=0.3, sg_shift=20),
+        kind="traj",
+        loop="ddpm",
+        spacing=[50],
+        cfg=True,
+    ),
+    _ccase(
+        "sg two-head ddim100",
+        "sg",
+        dict(sg_scale=0.3, sg_shift=40),
+        kind="twohead",
+        loop="ddim",
+        spacing="ddim100",
+    ),
+    _ccase(
+        "spg posterior motion ddim100",
+        "spg_posterior",
+        dict(spg_scale=0.1, spg_noise="posterior"),
+        kind="motion",
+        loop="ddim",
+        spacing="ddim100",
+        spg_kernel=7,
+    ),
+    _ccase(
+        "spg posterior traj eps ddpm50+cfg",
+        "spg_posterior",
+        dict(spg_scale=0.25, spg_noise="posterior"),
+        kind="traj",
+        loop="ddpm",
+        spacing=[50],
+        cfg=True,
+        spg_kernel=3,
+    ),
+]
+
+
+def _creference(case: methods.Case, seed: int) -> torch.Tensor:
+    """spg_motion.verify.reference.sample with the case's method (float64); two-head = its first head."""
+    c = case.extra
+    model, mock = _model(c, reference=True)
+    pred = "x0" if c["kind"] == "motion" else "eps"
+    kwargs = lambda: _kwargs(c)  # noqa: E731
+    return gdconfig.reference_sample(
+        case, seed, model, mock, _shape(c), kwargs, pred, LENGTHS, T
+    )
+
+
+def _upstream(work: str) -> methods.Upstream:
+    """GMD for the shared compare rows (its loops force grad: every case checks the weak call's)."""
+    base = common.load_base(work, "gmd")
+    autocast = []  # calls of the fp16 cases outside an enabled autocast
+
+    def sample(d, case, seed):
+        out, log = _sample(d, case.extra, seed)
+        steps = _steps(log)
+        if case.extra.get("fp16"):
+            autocast.append(sum(int(not a) for _, _, a, _ in steps))
+        return out, [(t, g) for t, g, _, _ in steps]
+
+    def off_runs():
+        out = []
+        for i, case in enumerate(CASES):
+            got, log = _sample(_diffusion(case, None), case, _seed(i))
+            out.append((case["name"], got, [(t, g) for t, g, _, _ in _steps(log)]))
+        return out
+
+    def extra():
+        return [
+            Row(
+                "compare: weak call inside the model call's autocast (fp16)",
+                len(autocast),
+                sum(autocast),
+                0.0,
+            )
+        ]
+
+    return methods.Upstream(
+        name="gmd",
+        cases=COMPARE,
+        diffusion=lambda case, settings: _diffusion(case.extra, settings),
+        sample=sample,
+        reference=_creference,
+        float64=common.float64_sampling,
+        calls_per_step=lambda case: 2 if case.cfg else 1,
+        steps=lambda d: (d.timestep_map[::-1], d.original_num_steps),
+        f32_tol=LOOP_TOL,
+        off_runs=off_runs,
+        base_off={
+            c["name"]: tuple(
+                [
+                    base[c["name"]]["off"][0],
+                    [(t, g) for t, g, _, _ in base[c["name"]]["off"][1]],
+                ]
+            )
+            for c in CASES
+        },
+        cli=lambda: _compare_cli(work) + extra() + _reproduce(work),
+    )
+
+
+def _compare_cli(work: str) -> List[Row]:
+    """ICG / SG / SAG's-noise flags through GMD's dataclass parsers (generate, eval)."""
+    from utils import parser_util
+    from utils.model_util import create_gaussian_diffusion
+
+    paths = _write_model_dirs(os.path.join(work, "compare"))
+    m = paths["motion"]
+    good = [
+        ("generate_args", ["--icg_scale", "0.5"], dict(icg_scale=0.5)),
+        (
+            "eval_args",
+            ["--sg_scale", "0.3", "--sg_shift", "40"],
+            dict(sg_scale=0.3, sg_shift=40),
+        ),
+        (
+            "eval_args",
+            ["--sg_preset", "mdm-a2m", "--sg_shift", "20"],
+            dict(sg_scale=0.3, sg_shift=20),
+        ),
+        (
+            "generate_args",
+            ["--spg_preset", "gmd", "--spg_noise", "posterior"],
+            dict(spg_noise="posterior"),
+        ),
+        (
+            "generate_args",
+            ["--icg_scale", "0.5", "--spg_traj_scale", "0.2"],
+            dict(icg_scale=0.5),
+        ),
+    ]
+    bad = [
+        (
+            "generate_args",
+            ["--spg_preset", "gmd", "--icg_scale", "0.5"],
+            "--spg_scale and --icg_scale",
+        ),
+        (
+            "eval_args",
+            ["--icg_scale", "0.5", "--sg_scale", "1", "--sg_shift", "2"],
+            "--icg_scale and --sg_scale",
+        ),
+        ("eval_args", ["--sg_scale", "0.3"], "--sg_shift"),
+        ("generate_args", ["--icg_scale", "inf"], "--icg_scale"),
+        ("generate_args", ["--spg_noise", "pink"], "--spg_noise"),
+    ]
+    with common.argv(["train", "--save_dir", os.path.join(work, "train-compare")]):
+        train = parser_util.train_args()
+
+    def kwargs(kw):
+        case = dict(kind="motion", spacing=[50])
+        return _diffusion(case, dict(methods.OFF, **kw))
+
+    return methods.cli_rows(
+        good,
+        bad,
+        lambda parser, flags: _parse(parser, m, flags),
+        create_gaussian_diffusion,
+        [train, common.old_args(m)],
+        kwargs,
+    )
+
+
+def _reproduce(work: str) -> List[Row]:
+    """spg_motion.reproduce's GMD rows through GMD's own parser."""
+    m = _write_model_dirs(os.path.join(work, "reproduce"))["motion"]
+    return methods.reproduce_rows("gmd", lambda parser, flags: _parse(parser, m, flags))

@@ -20,7 +20,7 @@ from typing import Any, Dict, Iterator, List, Sequence, Tuple
 import torch
 
 from spg_motion.verify.table import Row
-from spg_motion.verify.upstream import common, stubs
+from spg_motion.verify.upstream import common, methods, stubs
 
 B, NFEATS, T, STEPS = 4, 263, 196, 50
 SHAPE = (B, NFEATS, 1, T)
@@ -76,6 +76,7 @@ def child(role: str, tree: str, work: str) -> Iterator[Row]:
         role,
         lambda: _base(tree, work, model_path),
         lambda: _patched(tree, work, model_path),
+        lambda: methods.rows(_upstream(work, model_path), tree),
     )
 
 
@@ -419,3 +420,294 @@ def _cli_rows(work: str, model_path: str) -> List[Row]:
         Row("absent SPG args (train args, old args.json): off", 2, absent, 0.0),
         Row("bad spg_* kwargs: ValueError naming the argument", 4, kw_err, 0.0),
     ]
+
+
+# ---------------------------------------------------------------- role compare (ICG, SG, SAG's noise)
+
+A2M_ACTIONS = [3, 0, 11, 7]
+COMPARE = [
+    methods.Case("icg text ddpm", "icg", dict(icg_scale=0.5), extra=dict(loop="ddpm")),
+    methods.Case("icg text ddim+cfg", "icg", dict(icg_scale=1.0), cfg=True),
+    methods.Case(
+        "icg action ddpm", "icg", dict(icg_scale=0.5), extra=dict(cond="action")
+    ),
+    methods.Case(
+        "icg action ddpm+cfg",
+        "icg",
+        dict(icg_scale=0.5),
+        cfg=True,
+        extra=dict(cond="action"),
+    ),
+    methods.Case(
+        "sg ddpm (50 steps: dt 40 -> 2)", "sg", dict(sg_scale=0.3, sg_shift=40)
+    ),
+    methods.Case("sg ddim+cfg", "sg", dict(sg_scale=0.3, sg_shift=20), cfg=True),
+    methods.Case("sg ddim with_grad", "sg", dict(sg_scale=0.3, sg_shift=40), grad=True),
+    methods.Case(
+        "sg ddim respaced 1000->50 (dt in original steps)",
+        "sg",
+        dict(sg_scale=0.5, sg_shift=40),
+        extra=dict(kind="respaced"),
+    ),
+    methods.Case(
+        "spg posterior noise ddpm",
+        "spg_posterior",
+        dict(spg_scale=0.3, spg_noise="posterior"),
+    ),
+    methods.Case(
+        "spg posterior noise ddim+cfg",
+        "spg_posterior",
+        dict(spg_scale=0.3, spg_noise="posterior"),
+        cfg=True,
+    ),
+]
+
+
+def _legacy(case: methods.Case) -> Dict[str, Any]:
+    """A compare case as this harness's case dicts (loop, kind, cfg, grad, cond)."""
+    loop = case.extra.get("loop") or ("ddim" if ("ddim" in case.name) else "ddpm")
+    return dict(
+        name=case.name,
+        loop=loop,
+        kind=case.extra.get("kind", "args"),
+        cfg=case.cfg,
+        grad=case.grad,
+        cond=case.extra.get("cond", "text"),
+    )
+
+
+def _flags(settings: Dict[str, Any]) -> List[str]:
+    """The CLI flags of compare settings (SPG's kernel is the preset's 5)."""
+    out = []
+    if settings.get("icg_scale"):
+        out += ["--icg_scale", repr(settings["icg_scale"])]
+    if settings.get("sg_scale"):
+        out += [
+            "--sg_scale",
+            repr(settings["sg_scale"]),
+            "--sg_shift",
+            str(settings["sg_shift"]),
+        ]
+    if settings.get("spg_scale"):
+        out += [
+            "--spg_scale",
+            repr(settings["spg_scale"]),
+            "--spg_noise",
+            settings["spg_noise"],
+        ]
+    return out
+
+
+def _cdiffusion(case: methods.Case, settings, model_path: str):
+    """The case's diffusion in the compare tree: MDM's CLI (kind 'args') or its SpacedDiffusion with kwargs."""
+    from diffusion import gaussian_diffusion as gd
+    from diffusion.respace import SpacedDiffusion, space_timesteps
+    from utils.model_util import create_gaussian_diffusion
+
+    c = _legacy(case)
+    if c["kind"] == "args":
+        flags = _flags(settings or {})
+        return create_gaussian_diffusion(_parse("generate_args", model_path, flags))
+    kw = {k: v for k, v in (settings or {}).items() if v is not None}
+    return SpacedDiffusion(
+        use_timesteps=space_timesteps(1000, "ddim%d" % STEPS),
+        betas=gd.get_named_beta_schedule("cosine", 1000),
+        model_mean_type=gd.ModelMeanType.START_X,
+        model_var_type=gd.ModelVarType.FIXED_SMALL,
+        loss_type=gd.LossType.MSE,
+        rescale_timesteps=False,
+        **kw,
+    )
+
+
+def _cmodel(case: Dict[str, Any]):
+    """(model, inner mock) of a compare case: the mock told its condition (text or action), maybe in CFG."""
+    from utils.sampler_util import ClassifierFreeSampleModel
+
+    mock = common.LoggingMock(NFEATS, pred="x0", layout="bcft", seed=MOCK_SEED)
+    mock.cond_mode = case["cond"]
+    mock.eval()
+    return (ClassifierFreeSampleModel(mock) if case["cfg"] else mock), mock
+
+
+def _ckwargs(case: Dict[str, Any]) -> Dict[str, Any]:
+    """model_kwargs of a compare case: MDM's text y, or A2M's y['action'] [B, 1] instead of text."""
+    kw = _kwargs(case)
+    if case["cond"] == "action":
+        del kw["y"]["text"]
+        kw["y"]["action"] = torch.tensor(A2M_ACTIONS)[:, None]
+    return kw
+
+
+def _csample(diffusion, case: methods.Case, seed: int):
+    """One MDM loop of a compare case: (sample, [(original timestep, grad enabled)] per model call)."""
+    c = _legacy(case)
+    model, mock = _cmodel(c)
+    loop = (
+        diffusion.p_sample_loop if c["loop"] == "ddpm" else diffusion.ddim_sample_loop
+    )
+    torch.manual_seed(seed)
+    out = loop(
+        model,
+        SHAPE,
+        clip_denoised=False,
+        model_kwargs=_ckwargs(c),
+        progress=False,
+        cond_fn_with_grad=c["grad"],
+    )
+    return out.detach().clone(), _steps(mock.log)
+
+
+def _creference(case: methods.Case, seed: int) -> torch.Tensor:
+    """verify.reference.sample with the case's method (float64)."""
+    from spg_motion.verify import reference as ref
+    from spg_motion.verify.mocks import make_mask
+
+    c = _legacy(case)
+    if c["kind"] == "respaced":
+        betas, tmap = ref.respace(ref.betas_for("cosine", 1000), range(0, 1000, 20))
+        original = 1000
+    else:
+        betas, tmap, original = ref.betas_for("cosine", STEPS), None, STEPS
+    model, mock = _cmodel(c)
+    independent = None
+    if c["cond"] == "action":
+
+        def independent(kwargs):
+            y = dict(kwargs["y"])
+            y["action"] = torch.randint(mock.num_actions, tuple(y["action"].shape))
+            return dict(kwargs, y=y)
+
+    kw = methods.reference_methods(
+        case,
+        original,
+        make_mask(LENGTHS, T),
+        encode=mock.encode_text,
+        independent=independent,
+    )
+    torch.manual_seed(seed)
+    return ref.sample(
+        model,
+        SHAPE,
+        betas,
+        tmap,
+        method=c["loop"],
+        var="small",
+        pred="x0",
+        model_kwargs=_ckwargs(c),
+        original_num_steps=original,
+        **kw,
+    )
+
+
+def _upstream(work: str, model_path: str) -> methods.Upstream:
+    """MDM for the shared compare rows."""
+    base = common.load_base(work, "mdm")
+
+    def off_runs():
+        out = []
+        for i, case in enumerate(CASES):
+            got, log = _sample(_diffusion(case, model_path, []), case, _seed(i))
+            out.append((case["name"], got, _steps(log)))
+        return out
+
+    return methods.Upstream(
+        name="mdm",
+        cases=COMPARE,
+        diffusion=lambda case, settings: _cdiffusion(case, settings, model_path),
+        sample=_csample,
+        reference=_creference,
+        float64=common.float64_sampling,
+        calls_per_step=lambda case: 2 if case.cfg else 1,
+        steps=lambda d: (d.timestep_map[::-1], d.original_num_steps),
+        f32_tol=LOOP_TOL_AMPLIFIED,
+        off_runs=off_runs,
+        base_off={c["name"]: base[c["name"]]["off"] for c in CASES},
+        cli=lambda: _compare_cli(work, model_path)
+        + methods.reproduce_rows(
+            "mdm", lambda parser, flags: common.parse(parser, model_path, flags)
+        ),
+    )
+
+
+def _compare_cli(work: str, model_path: str) -> List[Row]:
+    """ICG / SG / SAG's-noise flags through MDM's parsers (generate, evaluation, edit)."""
+    from utils.model_util import create_gaussian_diffusion
+
+    unconstrained = common.write_args_json(
+        os.path.join(work, "model-unconstrained"),
+        "model000000000.pt",
+        diffusion_steps=STEPS,
+        dataset="humanact12",
+        unconstrained=True,
+        cond_mask_prob=0.0,
+    )
+    good = [
+        ("generate_args", ["--icg_scale", "0.5"], dict(icg_scale=0.5)),
+        (
+            "generate_args",
+            ["--sg_scale", "0.3", "--sg_shift", "40"],
+            dict(sg_scale=0.3, sg_shift=40),
+        ),
+        ("generate_args", ["--sg_preset", "mdm-a2m"], dict(sg_scale=0.3, sg_shift=40)),
+        ("evaluation_parser", ["--icg_preset", "mdm-a2m"], dict(icg_scale=0.5)),
+        (
+            "evaluation_parser",
+            ["--icg_preset", "mdm-a2m", "--icg_scale", "0.25"],
+            dict(icg_scale=0.25),
+        ),
+        (
+            "evaluation_parser",
+            PRESET + ["--spg_noise", "posterior"],
+            dict(spg_noise="posterior"),
+        ),
+        (
+            "edit_args",
+            ["--sg_scale", "1", "--sg_shift", "20"],
+            dict(sg_scale=1.0, sg_shift=20),
+        ),
+        ("generate_args", PRESET, {}),
+    ]
+    bad = [
+        (
+            "generate_args",
+            PRESET + ["--icg_scale", "0.5"],
+            "--spg_scale and --icg_scale",
+        ),
+        (
+            "evaluation_parser",
+            ["--icg_scale", "0.5", "--sg_preset", "mdm-a2m"],
+            "--icg_scale and --sg_scale",
+        ),
+        ("generate_args", ["--sg_scale", "0.3"], "--sg_shift"),
+        ("generate_args", ["--sg_scale", "0.3", "--sg_shift", "0"], "--sg_shift"),
+        ("evaluation_parser", ["--icg_scale", "nan"], "--icg_scale"),
+        ("generate_args", ["--spg_noise", "pink"], "--spg_noise"),
+        ("generate_args", ["--icg_preset", "nope"], "--icg_preset"),
+    ]
+
+    def parse(parser, flags):
+        if parser == "unconstrained":
+            return common.parse("evaluation_parser", unconstrained, flags)
+        return common.parse(parser, model_path, flags)
+
+    bad.append(("unconstrained", ["--icg_scale", "0.5"], "--icg_scale"))
+    good.append(
+        (
+            "unconstrained",
+            ["--sg_scale", "0.3", "--sg_shift", "40"],
+            dict(sg_scale=0.3, sg_shift=40),
+        )
+    )
+    with common.argv(["train", "--save_dir", os.path.join(work, "train-compare")]):
+        from utils import parser_util
+
+        train = parser_util.train_args()
+    return methods.cli_rows(
+        good,
+        bad,
+        parse,
+        create_gaussian_diffusion,
+        [train, common.old_args(model_path)],
+        lambda kw: common.spaced_x0(STEPS, [STEPS], **kw),
+    )

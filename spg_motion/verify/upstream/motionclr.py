@@ -35,7 +35,7 @@ import torch.nn as nn
 
 from spg_motion.verify import mocks, reference
 from spg_motion.verify.table import Row
-from spg_motion.verify.upstream import common, stubs
+from spg_motion.verify.upstream import common, methods, stubs
 
 SCHEDULERS = ("ddpm", "ddim", "dpmsolver")
 SCHEDULER_NAMES = {
@@ -464,7 +464,10 @@ def child(role: str, tree: str, work: str) -> Iterator[Row]:
     common.setup()  # deterministic reductions across the two processes
     gd = _gaussian_diffusion(tree, work)
     return common.by_role(
-        role, lambda: _base(gd, tree, work), lambda: _patched(gd, tree, work)
+        role,
+        lambda: _base(gd, tree, work),
+        lambda: _patched(gd, tree, work),
+        lambda: methods.rows(_upstream(gd, tree, work), tree),
     )
 
 
@@ -754,3 +757,233 @@ def _flags_row(tree: str) -> Row:
         float(failures),
         0.0,
     )
+
+
+# ----------------------------------------------------------------------------- role compare
+
+
+class LoggedCLR(MockCLR):
+    """MockCLR logging the timesteps of every call (forward_with_cfg: one batched call)."""
+
+    def __init__(self, *args, **kwargs) -> None:
+        super().__init__(*args, **kwargs)
+        self.told = []  # type: List[int]
+
+    def forward(self, x, timesteps, text=None, uncond=False, enc_text=None):
+        self.told.append(timesteps)
+        return super().forward(x, timesteps, text, uncond, enc_text)
+
+    def forward_with_cfg(self, x, timesteps, text=None, enc_text=None, cfg_scale=2.5):
+        self.told.append(timesteps)
+        return super().forward_with_cfg(x, timesteps, text, enc_text, cfg_scale)
+
+
+def _ccase(name, method, settings, scheduler, pred, cfg) -> methods.Case:
+    extra = dict(scheduler=scheduler, pred=pred)
+    return methods.Case(name, method, settings, cfg=cfg, extra=extra)
+
+
+COMPARE = [
+    _ccase(
+        "icg dpmsolver sample +cfg",
+        "icg",
+        dict(icg_scale=0.5),
+        "dpmsolver",
+        "sample",
+        True,
+    ),
+    _ccase("icg ddim epsilon", "icg", dict(icg_scale=1.0), "ddim", "epsilon", False),
+    _ccase(
+        "sg dpmsolver sample +cfg (dt 40)",
+        "sg",
+        dict(sg_scale=0.3, sg_shift=40),
+        "dpmsolver",
+        "sample",
+        True,
+    ),
+    _ccase(
+        "sg ddpm v_prediction",
+        "sg",
+        dict(sg_scale=0.3, sg_shift=20),
+        "ddpm",
+        "v_prediction",
+        False,
+    ),
+    _ccase(
+        "spg posterior ddim sample +cfg",
+        "spg_posterior",
+        dict(spg_scale=0.5, spg_noise="posterior"),
+        "ddim",
+        "sample",
+        True,
+    ),
+]
+
+
+def _cpipe(gd, case: methods.Case, settings):
+    """The compare tree's pipeline of a case, the settings in its opt (SPG's kernel 5)."""
+    c = case.extra
+    opt = {k: v for k, v in (settings or {}).items()}
+    if opt.get("spg_scale"):
+        opt["spg_kernel"] = 5
+    return _pipeline(
+        gd, LoggedCLR(c["pred"], case.cfg), c["scheduler"], c["pred"], **opt
+    )
+
+
+def _csample(pipe, case: methods.Case, seed: int):
+    """generate_batch of a compare case: (sample, [(told timestep, False)] per model call)."""
+    pipe.model.told = []
+    out, _ = _generate(pipe, seed)
+    return out, [(int(t.reshape(-1)[0]), False) for t in pipe.model.told]
+
+
+def _creference(gd, case: methods.Case, seed: int) -> torch.Tensor:
+    """generate_batch written out with the case's method: SAG's noise through _reference's SPG;
+    ICG / SG guide the model's own output in float64 (the same x_t), stepped by pipe.scheduler.
+    """
+    from spg_motion import compare
+
+    s = case.settings
+    pipe = _cpipe(gd, case, None)
+    if case.method == "spg_posterior":
+        return _reference(
+            pipe,
+            seed,
+            dict(
+                scale=s["spg_scale"], kernel=5, start=0.0, stop=1.0, noise="posterior"
+            ),
+        )
+    model, sched, dtype = pipe.model, pipe.scheduler, pipe.torch_dtype
+    B, T = len(LENS), max(LENS)
+    torch.manual_seed(seed)
+    sample = torch.randn((B, T, model.input_feats), dtype=dtype)
+    sched.set_timesteps(STEPS, torch.device("cpu"))
+    enc = model.encode_text(CAPTIONS[:B], torch.device("cpu"))
+    call = model.forward_with_cfg if model.cond_mask_prob > 0 else model
+    for t0 in sched.timesteps:
+        t = torch.full((B,), int(t0), dtype=torch.long)
+        with torch.no_grad():
+            predict = call(sample, t, enc_text=enc).double()
+            if case.method == "icg":
+                weak = call(
+                    sample, t, enc_text=reference.random_embedding(enc).to(dtype)
+                )
+                scale = s["icg_scale"]
+            else:
+                shift = compare.sg_steps(s["sg_shift"], 1000)
+                weak = call(sample, (t + shift).clamp(max=999), enc_text=enc)
+                scale = s["sg_scale"]
+        predict = (predict + scale * (predict - weak.double())).to(dtype)
+        sample = sched.step(predict, t0, sample).prev_sample
+    return sample
+
+
+def _upstream(gd, tree: str, work: str) -> methods.Upstream:
+    """MotionCLR for the shared compare rows (generate_batch on the mock; role base saved only call counts)."""
+    saved = common.load_base(work, "motionclr")
+
+    def off_runs():
+        out = []
+        for s, p, cfg in _grid():
+            k = _key(s, p, cfg)
+            got, calls = _generate(_pipeline(gd, MockCLR(p, cfg), s, p), _seed(k))
+            out.append(
+                (k, got, [(0, False)] * calls)
+            )  # counts: base saved no timesteps
+        return out
+
+    base_off = {
+        k: (v[0], [(0, False)] * v[1])
+        for k, v in saved["off"].items()
+        if "fp16" not in k and "real" not in k
+    }
+
+    def steps(pipe):
+        return [int(t) for t in pipe.scheduler.timesteps], 1000
+
+    def cli():
+        return [_compare_flags_row(tree)] + methods.reproduce_rows(
+            "motionclr", _test_options
+        )
+
+    return methods.Upstream(
+        name="motionclr",
+        cases=COMPARE,
+        diffusion=lambda case, settings: _cpipe(gd, case, settings),
+        sample=_csample,
+        reference=lambda case, seed: _creference(gd, case, seed),
+        float64=None,  # the diffusers schedulers step in the sample's dtype
+        calls_per_step=lambda case: 1,  # forward_with_cfg is one batched call
+        steps=steps,
+        f32_tol=TOL_F32,
+        off_runs=off_runs,
+        base_off=base_off,
+        cli=cli,
+    )
+
+
+def _compare_flags_row(tree: str) -> Row:
+    """--icg_*, --sg_*, --spg_noise through options/{evaluate,generate}_options.py: good values reach
+    opt, bad ones and two methods at once are parser errors naming the flags."""
+    import contextlib
+    import io
+
+    from options.evaluate_options import TestOptions
+    from options.generate_options import GenerateOptions
+
+    good = (
+        (["--icg_scale", "0.5"], dict(icg_scale=0.5, sg_scale=0.0, sg_shift=None)),
+        (["--sg_preset", "mdm-a2m"], dict(icg_scale=0.0, sg_scale=0.3, sg_shift=40)),
+        (
+            ["--spg_preset", "motionclr-cfg", "--spg_noise", "posterior"],
+            dict(spg_noise="posterior"),
+        ),
+    )
+    bad = (
+        (
+            ["--spg_preset", "motionclr", "--icg_scale", "0.5"],
+            ("--spg_scale", "--icg_scale"),
+        ),
+        (["--sg_scale", "0.3"], ("--sg_shift",)),
+        (
+            ["--icg_scale", "0.1", "--sg_scale", "0.3", "--sg_shift", "2"],
+            ("--icg_scale", "--sg_scale"),
+        ),
+        (["--spg_noise", "pink"], ("--spg_noise",)),
+    )
+    failures = 0
+    for cls in (GenerateOptions, TestOptions):
+        for argv, want in good:
+            o = cls()
+            try:
+                o.opt = o.parser.parse_args(argv)
+                o.resolve_spg()
+                failures += int(any(getattr(o.opt, k) != v for k, v in want.items()))
+            except SystemExit:
+                failures += 1
+        for argv, names in bad:
+            o, err, code = cls(), io.StringIO(), None
+            try:
+                with contextlib.redirect_stderr(err):
+                    o.opt = o.parser.parse_args(argv)
+                    o.resolve_spg()
+            except SystemExit as e:
+                code = e.code
+            failures += int(code != 2 or not all(n in err.getvalue() for n in names))
+    return Row(
+        "compare: flags (generate, evaluate options) reach opt; bad ones, two at once: errors naming them",
+        2 * (len(good) + len(bad)),
+        failures,
+        0.0,
+    )
+
+
+def _test_options(parser: str, flags):
+    """options/evaluate_options.py's TestOptions on flags, SPG and the comparison methods resolved."""
+    from options.evaluate_options import TestOptions
+
+    o = TestOptions()
+    o.opt = o.parser.parse_args(list(flags))
+    o.resolve_spg()
+    return o.opt

@@ -45,7 +45,7 @@ import numpy as np
 import torch
 
 from spg_motion.verify.table import Row
-from spg_motion.verify.upstream import common, stubs
+from spg_motion.verify.upstream import common, methods, stubs
 
 B, NFEATS, T = 4, 263, 196
 LENGTHS = [196, 120, 61, 40]
@@ -114,7 +114,12 @@ def child(role: str, tree: str, work: str) -> Iterator[Row]:
         "mmcv", "cv2", *stubs.missing("scipy", "matplotlib", "mpl_toolkits", "PIL")
     )
     _install_clip()
-    return common.by_role(role, lambda: _base(work), lambda: _patched(tree, work))
+    return common.by_role(
+        role,
+        lambda: _base(work),
+        lambda: _patched(tree, work),
+        lambda: methods.rows(_upstream(work), tree, "text2motion"),
+    )
 
 
 # ---------------------------------------------------------------- the clip stand-in
@@ -877,3 +882,198 @@ def _kwargs_row() -> Row:
         ],
     )
     return Row("bad spg_* kwargs: ValueError naming the argument", 4, err, 0.0)
+
+
+# ---------------------------------------------------------------- role compare (ICG, SG, SAG's noise)
+
+
+def _ccase(name, method, settings, **kw) -> methods.Case:
+    extra = dict(dict(name=name, eff=True), **kw)
+    return methods.Case(name, method, settings, extra=extra)
+
+
+COMPARE = [
+    _ccase(
+        "icg generate 50 (random xf_proj, xf_out)",
+        "icg",
+        dict(icg_scale=0.5),
+        loop="generate",
+        steps=50,
+    ),
+    _ccase("icg ddim 50", "icg", dict(icg_scale=1.0), loop="ddim", steps=50),
+    _ccase(
+        "sg generate 50 (dt 40 -> 2)",
+        "sg",
+        dict(sg_scale=0.3, sg_shift=40),
+        loop="generate",
+        steps=50,
+    ),
+    _ccase(
+        "sg ddim 50 no_eff",
+        "sg",
+        dict(sg_scale=0.3, sg_shift=20),
+        loop="ddim",
+        steps=50,
+        eff=False,
+    ),
+    _ccase(
+        "spg posterior generate 50",
+        "spg_posterior",
+        dict(spg_scale=0.3, spg_noise="posterior"),
+        loop="generate",
+        steps=50,
+    ),
+]
+_F64 = [False]  # inside _float64(): sample with the float64 network and kwargs
+
+
+@contextlib.contextmanager
+def _float64():
+    _F64[0] = True
+    try:
+        with common.float64_sampling("models.gaussian_diffusion"):
+            yield
+    finally:
+        _F64[0] = False
+
+
+def _ctrainer(case: methods.Case, settings):
+    """DDPMTrainer of the compare tree, the settings in its opt (SPG's kernel 5)."""
+    from trainers import DDPMTrainer
+
+    opt = _opt(case.extra, None)
+    for k, v in (settings or {}).items():
+        setattr(opt, k, v)
+    if getattr(opt, "spg_scale", 0):
+        opt.spg_kernel = 5
+    return DDPMTrainer(opt, _model(case.extra["eff"]))
+
+
+def _csample(trainer, case: methods.Case, seed: int):
+    """A compare case's loop (float32, or float64 inside _float64): (sample, [(timestep, grad)])."""
+    c = case.extra
+    model = trainer.encoder
+    if _F64[0]:
+        model64 = _model64(model)
+        out = _float64_run(
+            trainer, model64, _kwargs(model64, c, torch.float64), c, seed
+        )
+        return out, _steps(model64)
+    _reset_log(model)
+    return _sample(trainer, c, seed), _steps(model)
+
+
+def _creference(case: methods.Case, seed: int) -> torch.Tensor:
+    """spg_motion.verify.reference.sample with the case's method, the float64 network."""
+    from spg_motion.verify import reference as ref
+    from spg_motion.verify.mocks import make_mask_btc
+
+    c = case.extra
+    model64 = _model64(_model(c["eff"]))
+    kwargs64 = _kwargs(model64, c, torch.float64)
+
+    def independent(kw):  # MotionTransformer's text features, xf_proj then xf_out
+        return dict(
+            kw, **{k: ref.random_embedding(kw[k]) for k in ("xf_proj", "xf_out")}
+        )
+
+    kw = methods.reference_methods(
+        case, c["steps"], make_mask_btc(LENGTHS, T), dim=1, independent=independent
+    )
+    torch.manual_seed(seed)
+    with torch.no_grad():
+        return ref.sample(
+            model64,
+            (B, T, NFEATS),
+            ref.betas_for("linear", c["steps"]),
+            method="ddpm" if c["loop"] == "generate" else "ddim",
+            var="small",
+            pred="eps",
+            model_kwargs=kwargs64,
+            **kw,
+        )
+
+
+def _upstream(work: str) -> methods.Upstream:
+    """MotionDiffuse for the shared compare rows."""
+    base = common.load_base(work, "motiondiffuse")
+
+    def off_runs():
+        out = []
+        for i, case in enumerate(CASES):
+            tr = _trainer(case)
+            got = _sample(tr, case, _seed(i))
+            out.append((case["name"], got, _steps(tr.encoder)))
+        return out
+
+    def steps(trainer):
+        n = trainer.diffusion.num_timesteps
+        return list(range(n))[::-1], n
+
+    return methods.Upstream(
+        name="motiondiffuse",
+        cases=COMPARE,
+        diffusion=_ctrainer,
+        sample=_csample,
+        reference=_creference,
+        float64=_float64,
+        calls_per_step=lambda case: 1,
+        steps=steps,
+        f32_tol=LOOP_TOL * 10,
+        off_runs=off_runs,
+        base_off={c["name"]: base[c["name"]]["off"] for c in CASES},
+        cli=lambda: _compare_cli_row(),
+    )
+
+
+def _compare_cli_row() -> List[Row]:
+    """--icg_* / --sg_* / --spg_noise of options/spg_options.py: good values resolve, bad ones and
+    two methods at once are parser errors naming the flags; set_spg_options copies them to opt.
+    """
+    import argparse as ap
+
+    from options import spg_options as so
+
+    def parse(flags):
+        p = ap.ArgumentParser()
+        so.add_spg_options(p)
+        args = p.parse_args(flags)
+        return so.resolve_spg_options(p, args)
+
+    failures = 0
+    good = (
+        (["--icg_scale", "0.5"], dict(icg_scale=0.5, sg_scale=0.0)),
+        (["--sg_preset", "mdm-a2m"], dict(sg_scale=0.3, sg_shift=40)),
+        (
+            ["--spg_scale", "0.3", "--spg_noise", "posterior"],
+            dict(spg_noise="posterior"),
+        ),
+    )
+    for flags, want in good:
+        try:
+            args = parse(flags)
+            opt = so.set_spg_options(ap.Namespace(), args)
+            failures += int(any(getattr(opt, k) != v for k, v in want.items()))
+        except SystemExit:
+            failures += 1
+    bad = (
+        (["--spg_scale", "0.3", "--icg_scale", "0.5"], ("--spg_scale", "--icg_scale")),
+        (["--sg_scale", "0.3"], ("--sg_shift",)),
+        (["--spg_noise", "pink"], ("--spg_noise",)),
+    )
+    for flags, names in bad:
+        err, code = io.StringIO(), None
+        try:
+            with contextlib.redirect_stderr(err):
+                parse(flags)
+        except SystemExit as e:
+            code = e.code
+        failures += int(code != 2 or not all(n in err.getvalue() for n in names))
+    return [
+        Row(
+            "compare: flags (options/spg_options.py) resolve; bad ones, two at once: errors naming them",
+            len(good) + len(bad),
+            failures,
+            0.0,
+        )
+    ]

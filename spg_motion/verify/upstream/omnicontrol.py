@@ -42,7 +42,7 @@ import numpy as np
 import torch
 
 from spg_motion.verify.table import Row
-from spg_motion.verify.upstream import common, stubs
+from spg_motion.verify.upstream import common, methods, stubs
 
 T, NFEATS = 196, 263  # OmniControl: 196 frames, HumanML3D features
 # A float32 OmniControl loop vs the float64 reference, max |a - b| / max(1, |b|), after 50 steps
@@ -129,6 +129,7 @@ def child(role: str, tree: str, work: str) -> Iterator[Row]:
         role,
         lambda: _base(work, model_path),
         lambda: _patched(tree, work, model_path),
+        lambda: methods.rows(_upstream(work, model_path), tree),
     )
 
 
@@ -742,3 +743,238 @@ def _cli_rows(work: str, model_path: str) -> List[Row]:
         Row("absent SPG args (train args, old args.json): off", 2, absent, 0.0),
         Row("bad spg_* kwargs: ValueError naming the argument", 4, kw_err, 0.0),
     ]
+
+
+# ---------------------------------------------------------------- role compare (ICG, SG, SAG's noise)
+
+
+def _ccase(name, method, settings, **kw) -> methods.Case:
+    """A compare case on the mock (the reference runs it); extra: this harness's case keys."""
+    extra = dict(
+        dict(name=name, model="mock", cfg=False, lengths=[T, 120], flags=[]), **kw
+    )
+    return methods.Case(name, method, settings, cfg=extra["cfg"], extra=extra)
+
+
+COMPARE = [
+    _ccase("icg 50 steps masked", "icg", dict(icg_scale=0.5), kind="ddim50"),
+    _ccase("icg 50 steps +cfg", "icg", dict(icg_scale=1.0), kind="ddim50", cfg=True),
+    _ccase(
+        "sg 1000 steps (dt 40)",
+        "sg",
+        dict(sg_scale=0.3, sg_shift=40),
+        kind="args",
+        lengths=[T],
+    ),
+    _ccase(
+        "sg 50 steps eps +cfg",
+        "sg",
+        dict(sg_scale=0.3, sg_shift=20),
+        kind="ddim50-eps",
+        cfg=True,
+    ),
+    _ccase(
+        "spg posterior 50 steps +cfg",
+        "spg_posterior",
+        dict(spg_scale=0.2, spg_noise="posterior"),
+        kind="ddim50",
+        cfg=True,
+    ),
+]
+
+
+def _cdiffusion(case: methods.Case, settings, model_path: str):
+    """The compare tree's diffusion: OmniControl's CLI for kind 'args', else SpacedDiffusion kwargs."""
+    from diffusion import gaussian_diffusion as gd
+    from diffusion.respace import SpacedDiffusion, space_timesteps
+    from utils.model_util import create_gaussian_diffusion
+
+    c, settings = case.extra, dict(settings or {})
+    if c["kind"] == "args":
+        flags = []
+        if settings.get("sg_scale"):
+            flags += [
+                "--sg_scale",
+                repr(settings["sg_scale"]),
+                "--sg_shift",
+                str(settings["sg_shift"]),
+            ]
+        if settings.get("icg_scale"):
+            flags += ["--icg_scale", repr(settings["icg_scale"])]
+        return create_gaussian_diffusion(_parse("generate_args", model_path, flags))
+    kw = {k: v for k, v in settings.items() if v is not None}
+    if kw.get("spg_scale"):
+        kw["spg_kernel"] = 3
+    spacing, _, eps = c["kind"].partition("-")
+    return SpacedDiffusion(
+        use_timesteps=space_timesteps(1000, spacing),
+        betas=gd.get_named_beta_schedule("cosine", 1000),
+        model_mean_type=gd.ModelMeanType.EPSILON if eps else gd.ModelMeanType.START_X,
+        model_var_type=(
+            gd.ModelVarType.FIXED_LARGE if eps else gd.ModelVarType.FIXED_SMALL
+        ),
+        loss_type=gd.LossType.MSE,
+        rescale_timesteps=False,
+        lambda_vel=0.0,
+        lambda_rcxyz=0.0,
+        lambda_fc=0.0,
+        dataset="humanml",
+        **kw,
+    )
+
+
+def _creference(case: methods.Case, seed: int) -> torch.Tensor:
+    """spg_motion.verify.reference.sample with the case's method (float64, no hint)."""
+    from spg_motion.verify import reference as ref
+
+    c = case.extra
+    base = ref.betas_for("cosine", 1000)
+    if c["kind"] == "args":
+        betas, tmap = base, None
+    else:
+        n = int(c["kind"].split("-")[0][len("ddim") :])
+        betas, tmap = ref.respace(base, range(0, 1000, 1000 // n))
+    eps = c["kind"].endswith("-eps")
+    model, inner = _model(c)
+    kwargs = _kwargs(c)
+    kw = methods.reference_methods(
+        case, 1000, kwargs["y"]["mask"], 3, encode=inner.encode_text
+    )
+    torch.manual_seed(seed)
+    return ref.sample(
+        model,
+        (len(c["lengths"]), NFEATS, 1, T),
+        betas,
+        tmap,
+        method="ddpm",
+        var="large" if eps else "small",
+        pred="eps" if eps else "x0",
+        model_kwargs=kwargs,
+        original_num_steps=1000,
+        **kw,
+    )
+
+
+def _cmdm_text_embed_row() -> Row:
+    """The patched CMDM reads y['text_embed'] in both branches: the text's own embedding gives the
+    text's bits, a random one changes the output (ICG's weak call reaches the network).
+    """
+    from spg_motion import compare
+
+    case = dict(CASES[3])
+    model, inner = _model(case)
+    kw = _kwargs(case)
+    x = torch.randn(
+        len(case["lengths"]), NFEATS, 1, T, generator=torch.Generator().manual_seed(4)
+    )
+    t = torch.tensor([500, 300])
+    with torch.no_grad():
+        plain = inner(x, t, kw["y"])
+        own = inner(x, t, dict(kw["y"], text_embed=inner.encode_text(kw["y"]["text"])))
+        torch.manual_seed(0)
+        emb = compare.random_embedding(inner.encode_text(kw["y"]["text"]))
+        other = inner(x, t, dict(kw["y"], text_embed=emb))
+    err = common.bit_diff(own, plain) + float(torch.equal(other, plain))
+    return Row(
+        "compare: CMDM reads y['text_embed'] (ICG's condition) in both branches",
+        2,
+        err,
+        0.0,
+    )
+
+
+def _upstream(work: str, model_path: str) -> methods.Upstream:
+    """OmniControl for the shared compare rows (mock cases; the CMDM's text_embed path in its own row)."""
+    base = common.load_base(work, "omnicontrol")
+
+    def sample(d, case, seed):
+        out, _, calls, _, _, _ = _sample(d, case.extra, seed)
+        return out, [(t, False) for t in _steps(calls)]
+
+    def off_runs():
+        out = []
+        for i, case in enumerate(CASES):
+            run = _summary(_sample(_diffusion(case, model_path, []), case, _seed(i)))
+            out.append((case["name"], run["out"], [(t, False) for t in run["steps"]]))
+        return out
+
+    def cli():
+        rows = _compare_cli(work, model_path) + [_cmdm_text_embed_row()]
+        parse = lambda parser, flags: _parse(parser, model_path, flags)  # noqa: E731
+        return rows + methods.reproduce_rows("omnicontrol", parse)
+
+    return methods.Upstream(
+        name="omnicontrol",
+        cases=COMPARE,
+        diffusion=lambda case, settings: _cdiffusion(case, settings, model_path),
+        sample=sample,
+        reference=_creference,
+        float64=common.float64_sampling,
+        calls_per_step=lambda case: 2 if case.cfg else 1,
+        steps=lambda d: (d.timestep_map[::-1], d.original_num_steps),
+        f32_tol=LOOP_TOL_1000,
+        off_runs=off_runs,
+        base_off={
+            c["name"]: (
+                base[c["name"]]["off"]["out"],
+                [(t, False) for t in base[c["name"]]["off"]["steps"]],
+            )
+            for c in CASES
+        },
+        cli=cli,
+    )
+
+
+def _compare_cli(work: str, model_path: str) -> List[Row]:
+    """ICG / SG / SAG's-noise flags through OmniControl's parsers (generate, evaluation)."""
+    from utils import parser_util
+    from utils.model_util import create_gaussian_diffusion
+
+    good = [
+        ("generate_args", ["--icg_scale", "0.5"], dict(icg_scale=0.5)),
+        (
+            "evaluation_parser",
+            ["--sg_scale", "0.3", "--sg_shift", "40"],
+            dict(sg_scale=0.3, sg_shift=40),
+        ),
+        (
+            "evaluation_parser",
+            PRESET_TEXT + ["--spg_noise", "posterior"],
+            dict(spg_noise="posterior"),
+        ),
+        ("generate_args", ["--sg_preset", "mdm-a2m"], dict(sg_scale=0.3, sg_shift=40)),
+    ]
+    bad = [
+        (
+            "generate_args",
+            PRESET_TEXT + ["--sg_scale", "0.3", "--sg_shift", "4"],
+            "--spg_scale and --sg_scale",
+        ),
+        (
+            "evaluation_parser",
+            ["--icg_scale", "0.5", "--sg_preset", "mdm-a2m"],
+            "--icg_scale and --sg_scale",
+        ),
+        ("generate_args", ["--sg_scale", "0.3"], "--sg_shift"),
+        (
+            "generate_args",
+            ["--icg_scale", "0.5", "--cond_mode", "only_spatial"],
+            "--icg_scale",
+        ),
+        ("evaluation_parser", ["--spg_noise", "x"], "--spg_noise"),
+    ]
+    with common.argv(["train", "--save_dir", os.path.join(work, "train-compare")]):
+        train = parser_util.train_args()
+
+    def kwargs(kw):
+        case = methods.Case("k", "icg", {}, extra=dict(kind="ddim50"))
+        return _cdiffusion(case, dict(methods.OFF, **kw), model_path)
+
+    return methods.cli_rows(
+        good,
+        bad,
+        lambda parser, flags: _parse(parser, model_path, flags),
+        create_gaussian_diffusion,
+        [train, common.old_args(model_path)],
+        kwargs,
+    )

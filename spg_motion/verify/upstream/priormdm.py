@@ -36,13 +36,13 @@ import contextlib
 import io
 import os
 import sys
-from typing import Any, Callable, Dict, Iterator, List, Optional, Sequence, Tuple
+from typing import Any, Dict, Iterator, List, Sequence, Tuple
 
 import numpy as np
 import torch
 
 from spg_motion.verify.table import Row
-from spg_motion.verify.upstream import common, stubs
+from spg_motion.verify.upstream import common, methods, stubs
 
 NFEATS, STEPS, T = 263, 50, 196
 LENGTHS = [196, 120, 61, 40]
@@ -139,7 +139,10 @@ def child(role: str, tree: str, work: str) -> Iterator[Row]:
     stubs.install("clip", "smplx", *stubs.missing("scipy", "einops"))
     models = _write_models(work, role)
     return common.by_role(
-        role, lambda: _base(work, models), lambda: _patched(tree, work, models)
+        role,
+        lambda: _base(work, models),
+        lambda: _patched(tree, work, models),
+        lambda: methods.rows(_upstream(work, models), tree),
     )
 
 
@@ -922,3 +925,194 @@ def _cli_rows(work: str, models: Dict[str, str]) -> List[Row]:
             "output/log names carry the settings (spg_name)", 4, _names_err(models), 0.0
         ),
     ]
+
+
+# ---------------------------------------------------------------- role compare (ICG, SG, SAG's noise)
+
+
+def _ccase(name, method, settings, **kw) -> methods.Case:
+    """A compare case on PriorMDM's plain loops; extra: this harness's case keys."""
+    extra = dict(name=name, kind="plain", **kw)
+    return methods.Case(
+        name,
+        method,
+        settings,
+        cfg=bool(kw.get("cfg")),
+        grad=bool(kw.get("grad")),
+        extra=extra,
+    )
+
+
+COMPARE = [
+    _ccase("icg ddpm", "icg", dict(icg_scale=0.5), loop="ddpm"),
+    _ccase("icg ddim+cfg", "icg", dict(icg_scale=1.0), loop="ddim", cfg=True),
+    _ccase(
+        "sg ddpm (50 steps: dt 40 -> 2)",
+        "sg",
+        dict(sg_scale=0.3, sg_shift=40),
+        loop="ddpm",
+    ),
+    _ccase(
+        "sg ddim with_grad",
+        "sg",
+        dict(sg_scale=0.3, sg_shift=20),
+        loop="ddim",
+        grad=True,
+    ),
+    _ccase(
+        "spg posterior ddpm+cfg",
+        "spg_posterior",
+        dict(spg_scale=0.3, spg_noise="posterior"),
+        loop="ddpm",
+        cfg=True,
+    ),
+]
+
+
+def _cmodel(c: Dict[str, Any]):
+    """(model, mock) of a compare case: the text mock (cond_mode 'text', as PriorMDM's), maybe in CFG."""
+    from model.cfg_sampler import ClassifierFreeSampleModel
+
+    mock = _mock(MOCK_SEED)
+    mock.cond_mode = "text"
+    return (ClassifierFreeSampleModel(mock) if c.get("cfg") else mock), mock
+
+
+def _cflags(settings) -> List[str]:
+    out = []
+    if settings.get("icg_scale"):
+        out += ["--icg_scale", repr(settings["icg_scale"])]
+    if settings.get("sg_scale"):
+        out += [
+            "--sg_scale",
+            repr(settings["sg_scale"]),
+            "--sg_shift",
+            str(settings["sg_shift"]),
+        ]
+    if settings.get("spg_scale"):
+        out += [
+            "--spg_scale",
+            repr(settings["spg_scale"]),
+            "--spg_noise",
+            settings["spg_noise"],
+        ]
+    return out
+
+
+def _csample(d, case: methods.Case, seed: int):
+    """One plain PriorMDM loop of a compare case: (sample, [(original timestep, grad enabled)])."""
+    c = case.extra
+    model, mock = _cmodel(c)
+    loop = d.p_sample_loop if c["loop"] == "ddpm" else d.ddim_sample_loop
+    torch.manual_seed(seed)
+    out = loop(
+        model,
+        (len(LENGTHS), NFEATS, 1, T),
+        clip_denoised=False,
+        model_kwargs=_kwargs(c),
+        progress=False,
+        cond_fn_with_grad=bool(c.get("grad")),
+    )
+    return out.detach().clone(), _steps(mock.log)
+
+
+def _creference(case: methods.Case, seed: int) -> torch.Tensor:
+    """spg_motion.verify.reference.sample with the case's method (float64)."""
+    from spg_motion.verify import reference as ref
+    from spg_motion.verify.mocks import make_mask
+
+    c = case.extra
+    model, mock = _cmodel(c)
+    kw = methods.reference_methods(
+        case, STEPS, make_mask(LENGTHS, T), encode=mock.encode_text
+    )
+    torch.manual_seed(seed)
+    return ref.sample(
+        model,
+        (len(LENGTHS), NFEATS, 1, T),
+        ref.betas_for("cosine", STEPS),
+        None,
+        method=c["loop"],
+        var="small",
+        pred="x0",
+        model_kwargs=_kwargs(c),
+        **kw,
+    )
+
+
+def _upstream(work: str, models: Dict[str, str]) -> methods.Upstream:
+    """PriorMDM for the shared compare rows (its plain loops; every case of role base for the off rows)."""
+    base = common.load_base(work, "priormdm")
+
+    def off_runs():
+        out = []
+        for i, case in enumerate(CASES):
+            d, args = _diffusion(case, models, [])
+            got, log = _sample(d, args, case, _seed(i))
+            out.append((case["name"], got, _steps(log)))
+        return out
+
+    def diffusion(case, settings):
+        return _diffusion(case.extra, models, _cflags(settings or {}))[0]
+
+    return methods.Upstream(
+        name="priormdm",
+        cases=COMPARE,
+        diffusion=diffusion,
+        sample=_csample,
+        reference=_creference,
+        float64=common.float64_sampling,
+        calls_per_step=lambda case: 2 if case.cfg else 1,
+        steps=lambda d: (d.timestep_map[::-1], d.original_num_steps),
+        f32_tol=LOOP_TOL_AMPLIFIED,
+        off_runs=off_runs,
+        base_off={c["name"]: base[c["name"]]["off"] for c in CASES},
+        cli=lambda: _compare_cli(work, models),
+    )
+
+
+def _compare_cli(work: str, models: Dict[str, str]) -> List[Row]:
+    """ICG / SG / SAG's-noise flags through PriorMDM's parsers."""
+    from utils import parser_util
+    from utils.model_util import create_gaussian_diffusion
+
+    m = models["single"]
+    good = [
+        ("generate_args", ["--icg_scale", "0.5"], dict(icg_scale=0.5)),
+        (
+            "generate_multi_args",
+            ["--sg_scale", "0.3", "--sg_shift", "40"],
+            dict(sg_scale=0.3, sg_shift=40),
+        ),
+        (
+            "evaluation_double_take_parser",
+            PRESET + ["--spg_noise", "posterior"],
+            dict(spg_noise="posterior"),
+        ),
+        ("generate_args", ["--sg_preset", "mdm-a2m"], dict(sg_scale=0.3, sg_shift=40)),
+    ]
+    bad = [
+        (
+            "generate_args",
+            PRESET + ["--icg_scale", "0.5"],
+            "--spg_scale and --icg_scale",
+        ),
+        (
+            "generate_args",
+            ["--icg_scale", "0.5", "--sg_preset", "mdm-a2m"],
+            "--icg_scale and --sg_scale",
+        ),
+        ("generate_args", ["--sg_scale", "0.3"], "--sg_shift"),
+        ("generate_args", ["--spg_noise", "pink"], "--spg_noise"),
+    ]
+    with common.argv(["train", "--save_dir", os.path.join(work, "train-compare")]):
+        train = parser_util.train_args()
+    make = lambda args: create_gaussian_diffusion(args)  # noqa: E731
+    return methods.cli_rows(
+        good,
+        bad,
+        lambda parser, flags: _parse(parser, m, flags),
+        make,
+        [train, common.old_args(m)],
+        lambda kw: common.spaced_x0(STEPS, [STEPS], **kw),
+    )

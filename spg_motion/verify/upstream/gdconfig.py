@@ -1,0 +1,227 @@
+"""What the harnesses of the DiffusionConfig upstreams (GMD and CondMDI, its fork) share.
+
+Both build ``SpacedDiffusion(use_timesteps, conf=DiffusionConfig(...))`` over the 1000-step cosine
+schedule, run the model under ``torch.cuda.amp.autocast(enabled=conf.fp16)`` (a recording
+stand-in here: CPU has none) and respace to ``[n]`` or ``'ddim100'``. Python 3.7 compatible; the
+tree's modules are imported when called.
+"""
+
+import argparse
+import contextlib
+from typing import Any, Dict, List, Optional, Tuple, Union
+
+STEPS = 1000
+Settings = Union[None, Tuple[float, int, float, float], Dict[str, Any]]
+
+
+def use_timesteps(spacing) -> List[int]:
+    """The kept original steps of a respacing, computed here ([n]: evenly rounded; 'ddim100': stride 10)."""
+    if spacing == "ddim100":
+        return list(range(0, STEPS, STEPS // 100))
+    n = spacing[0]
+    if n == STEPS:
+        return list(range(STEPS))
+    stride = (STEPS - 1) / (n - 1)
+    return [int(round(k * stride)) for k in range(n)]
+
+
+def diffusion(case: Dict[str, Any], settings: Settings, eps: bool, **conf_extra: Any):
+    """The tree's SpacedDiffusion as its create_gaussian_diffusion builds it (x0 or eps, fixed small).
+
+    settings: None (all off), SPG's (scale, kernel, start, stop), or a compare case's dict of
+    DiffusionConfig fields (spg_motion.verify.upstream.methods.OFF's keys; SPG's kernel from
+    case['spg_kernel'] when SPG is on).
+    """
+    from diffusion import gaussian_diffusion as gd
+    from diffusion.respace import DiffusionConfig, SpacedDiffusion, space_timesteps
+
+    conf = dict(
+        betas=gd.get_named_beta_schedule("cosine", STEPS, 1.0),
+        model_mean_type=gd.ModelMeanType.EPSILON if eps else gd.ModelMeanType.START_X,
+        model_var_type=gd.ModelVarType.FIXED_SMALL,
+        loss_type=gd.LossType.MSE,
+        rescale_timesteps=False,
+        clip_range=6.0,
+        fp16=bool(case.get("fp16")),
+        abs_3d=True,
+        **conf_extra,
+    )
+    if isinstance(settings, dict):
+        conf.update({k: v for k, v in settings.items() if k != "spg_scale" or v})
+        if settings.get("spg_scale"):
+            conf["spg_kernel"] = case["spg_kernel"]
+    elif settings is not None:
+        s = settings
+        conf.update(spg_scale=s[0], spg_kernel=s[1], spg_start=s[2], spg_stop=s[3])
+    return SpacedDiffusion(
+        use_timesteps=space_timesteps(STEPS, case["spacing"]),
+        conf=DiffusionConfig(**conf),
+    )
+
+
+class Autocast:
+    """Recording stand-in of torch.cuda.amp.autocast (CPU has none): tracks the active context."""
+
+    stack = []  # type: List[bool]
+
+    def __init__(self, enabled: bool = True) -> None:
+        self.enabled = enabled
+
+    def __enter__(self):
+        Autocast.stack.append(bool(self.enabled))
+        return self
+
+    def __exit__(self, *exc):
+        Autocast.stack.pop()
+        return False
+
+
+def in_autocast() -> bool:
+    """Whether a call now is inside an enabled (stand-in) autocast."""
+    return bool(Autocast.stack) and Autocast.stack[-1]
+
+
+@contextlib.contextmanager
+def recording_amp(on: bool):
+    """Replace gaussian_diffusion's ``amp`` (torch.cuda.amp) by the recording stand-in inside the block."""
+    from diffusion import gaussian_diffusion as gd
+
+    if not on:
+        yield
+        return
+    old = gd.amp
+    gd.amp = argparse.Namespace(autocast=Autocast)
+    try:
+        yield
+    finally:
+        gd.amp = old
+
+
+def grad_ratio_err(
+    model_and_kwargs, shape, diffusion_on, diffusion_off, scale
+) -> float:
+    """One p_mean_variance at a mid step with grad: |d(w.pred_xstart)/dx (SPG) - (1+s) d(..)/dx (off)| / max.
+
+    model_and_kwargs() -> (a fresh model, its model_kwargs); shape [B, C, 1, T].
+    """
+    import torch
+
+    n = diffusion_off.num_timesteps
+    g = torch.Generator()
+    g.manual_seed(9)
+    x0 = torch.randn(shape, generator=g)
+    w = torch.randn(shape, generator=g)
+    t = torch.full((shape[0],), n // 2, dtype=torch.long)
+    grads = []
+    for d in (diffusion_on, diffusion_off):
+        model, kwargs = model_and_kwargs()
+        x = x0.clone().requires_grad_()
+        torch.manual_seed(3)
+        with torch.enable_grad():
+            out = d.p_mean_variance(
+                model, x, t, clip_denoised=False, model_kwargs=kwargs
+            )
+            grads.append(torch.autograd.grad((w * out["pred_xstart"]).sum(), x)[0])
+    want = (1 + scale) * grads[1]
+    return float((grads[0] - want).abs().max() / want.abs().max())
+
+
+def write_model_dirs(work: str, prefix: str, models: Dict[str, Dict[str, Any]]):
+    """One folder WORK/PREFIXNAME with an args.json per {name: args}; {name: its model path} (never loaded)."""
+    import json
+    import os
+
+    paths = {}
+    for name, d in models.items():
+        folder = os.path.join(work, prefix + name)
+        os.makedirs(folder, exist_ok=True)
+        with open(os.path.join(folder, "args.json"), "w") as f:
+            json.dump(d, f)
+        paths[name] = os.path.join(folder, "model000000000.pt")
+    return paths
+
+
+def schedule_err(create, parse, paths, mine, mean_type: Optional[str] = None) -> int:
+    """create_gaussian_diffusion's schedules (paths: {'full': 1000 steps, 'ddim': --use_ddim}) == the
+    checks' (mine(spacing)) == use_timesteps; mean_type: the model_mean_type name they must have.
+    """
+    err = 0
+    for key, spacing in (("full", [STEPS]), ("ddim", "ddim100")):
+        d = create(parse("generate_args", paths[key], []))
+        m = mine(spacing)
+        err += int(
+            list(d.timestep_map) != list(m.timestep_map)
+            or (d.alphas_cumprod != m.alphas_cumprod).any()
+            or list(m.timestep_map) != use_timesteps(spacing)
+            or (mean_type is not None and d.model_mean_type.name != mean_type)
+        )
+    return err
+
+
+def config_err(make) -> int:
+    """Bad spg_* config values of the patched GaussianDiffusion (make(settings)) and learned variances
+    with SPG on: how many did not raise a ValueError naming the field."""
+    from diffusion import gaussian_diffusion as gd
+    from diffusion.respace import DiffusionConfig, SpacedDiffusion
+
+    from spg_motion.verify.upstream import common
+
+    err = common.value_error_err(
+        make,
+        [
+            ((0.1, 4, 0.0, 1.0), "spg_kernel"),
+            ((0.1, 5, 0.0, 1.5), "spg_stop"),
+            ((float("inf"), 5, 0.0, 1.0), "spg_scale"),
+            ((0.1, 5, 0.7, 0.2), "spg_start"),
+        ],
+    )
+    try:  # learned variances are not supported with SPG on (neither upstream learns them)
+        SpacedDiffusion(
+            [0, 1],
+            DiffusionConfig(
+                betas=gd.get_named_beta_schedule("cosine", 2),
+                model_var_type=gd.ModelVarType.LEARNED_RANGE,
+                spg_scale=0.1,
+            ),
+        )
+        err += 1
+    except ValueError as e:
+        err += int("spg_scale" not in str(e))
+    return err
+
+
+def reference_sample(case, seed, model, mock, shape, kwargs_of, pred, lengths, frames):
+    """spg_motion.verify.reference.sample (float64) of a compare case (methods.Case; its extra: the
+    harness case with 'spacing', 'loop', 'spg_kernel') on the reference model, seeded as the loops
+    are (kwargs_of() -> model_kwargs, called after the seed, as the loops call it)."""
+    import torch
+
+    from spg_motion.verify import reference as ref
+    from spg_motion.verify.mocks import make_mask
+    from spg_motion.verify.upstream import methods
+
+    c = case.extra
+    betas, tmap = ref.respace(
+        ref.betas_for("cosine", STEPS), use_timesteps(c["spacing"])
+    )
+    kw = methods.reference_methods(
+        case,
+        STEPS,
+        make_mask(lengths, frames),
+        c.get("spg_kernel", 5),
+        encode=mock.encode_text,
+    )
+    torch.manual_seed(seed)
+    with torch.no_grad():
+        return ref.sample(
+            model,
+            shape,
+            betas,
+            tmap,
+            method=c["loop"],
+            var="small",
+            pred=pred,
+            model_kwargs=kwargs_of(),
+            original_num_steps=STEPS,
+            **kw,
+        )
