@@ -1,682 +1,284 @@
-"""A procedural motion dataset standing in for HumanML3D: an 18-joint skeleton doing six actions.
+"""Where the testbed's clips come from: real motion capture (``--data DIR``) or procedural motion.
 
-Clips are built by forward kinematics from smooth joint angles (gait cycles, bumps and a little
-low-frequency noise), grounded so that the lowest foot joint sits on y = 0, and moved through the
-world by anchoring the lowest foot joint while it touches the ground (so stance feet do not skate).
-Frame 0 is canonical: root at x = z = 0, heading +z. All arrays are numpy; outputs are float32.
+``source(data_dir)`` returns a ``Source``: the skeleton, the action names, the model's length
+``frames`` (60 at 20 fps, 3 s, as MDM's action-to-motion models), the fixed evaluation clips of
+each split, random training windows, the conditions of generated clips and an ``info`` block
+for results.json. With ``data_dir`` a directory in the Bandai Namco Research layout
+(``spg_motion.testbed.mocap``), the takes are split by take, stratified by content x style,
+seeded (``mocap.SPLIT``: 80 / 10 / 10 %), and cut into windows of at most ``frames`` frames:
 
-Feature layout per frame (N_FEATURES = 113 for 18 joints), HumanML3D-like but T frames long:
-    [0]        root angular velocity about y (rad/frame, wrapped to (-pi, pi])
-    [1:3]      root linear velocity x, z in the heading frame (m/frame)
-    [3]        root height y (m)
-    [4:55]     joints 1..17: x, z relative to the root in the heading frame, y absolute (m)
-    [55:109]   velocities of all 18 joints in the heading frame (m/frame)
-    [109:113]  foot contacts for FEET (0 or 1)
-Velocity-type entries at the last frame repeat the previous frame's value.
+- **training**: a window of ``frames`` frames at a uniformly random start in every take that is
+  longer (the whole take otherwise), drawn afresh for every batch;
+- **evaluation** (``splits``, fixed): one window per take, the centred ``frames`` frames (frame
+  ``(L - frames) // 2`` on) of a take of ``L > frames`` frames, the whole take otherwise.
 
-Clips have variable lengths (``MIN_FRAMES`` to ``FRAMES``, 1.5 to 3 s): ``dataset`` returns them
-padded to ``FRAMES`` with zero features and their ``lengths``; ``frame_mask(lengths)`` is True on
-real frames. Every statistic here takes ``lengths`` and looks at real frames only.
+Features are those of ``spg_motion.testbed.features``, computed on each whole take; they do not
+depend on where a window starts, so a window is a slice. Without ``data_dir`` the source is
+``spg_motion.testbed.procedural`` (download-free, for ``--quick`` runs and the tests).
+
+``python -m spg_motion.testbed.data --data DIR`` prints what a directory holds: takes, frames,
+seconds, every label with its count, the split sizes, and every file skipped with its reason.
 """
 
-from typing import Dict, Tuple
+import argparse
+from typing import Dict, List, NamedTuple, Optional, Sequence, Tuple
 
 import numpy as np
 import torch
 
-FPS = 20
-FRAMES = 60  # 3 s: the longest clip, the padded length
-MIN_FRAMES = 30  # 1.5 s: the shortest clip
-JOINTS = (
-    "pelvis",
-    "spine",
-    "neck",
-    "head",
-    "l_shoulder",
-    "l_elbow",
-    "l_wrist",
-    "r_shoulder",
-    "r_elbow",
-    "r_wrist",
-    "l_hip",
-    "l_knee",
-    "l_ankle",
-    "l_toe",
-    "r_hip",
-    "r_knee",
-    "r_ankle",
-    "r_toe",
-)
-PARENTS = (-1, 0, 1, 2, 1, 4, 5, 1, 7, 8, 0, 10, 11, 12, 0, 14, 15, 16)
-FEET = (12, 13, 16, 17)  # l_ankle, l_toe, r_ankle, r_toe
-ACTIONS = ("walk", "run", "jump", "wave", "turn", "kick")
-J = len(JOINTS)
-N_FEATURES = 4 + (J - 1) * 3 + J * 3 + 4
+from spg_motion.testbed import features, mocap, procedural
+from spg_motion.testbed.features import Skeleton
 
-# Bone offsets from the parent in the body frame (m): y up, +z forward, +x to the left.
-OFFSETS = np.array(
-    [
-        [0.0, 0.0, 0.0],  # pelvis
-        [0.0, 0.24, 0.0],  # spine
-        [0.0, 0.26, 0.0],  # neck
-        [0.0, 0.14, 0.02],  # head
-        [0.18, 0.24, 0.0],  # l_shoulder (child of spine)
-        [0.0, -0.28, 0.0],  # l_elbow
-        [0.0, -0.25, 0.0],  # l_wrist
-        [-0.18, 0.24, 0.0],  # r_shoulder
-        [0.0, -0.28, 0.0],  # r_elbow
-        [0.0, -0.25, 0.0],  # r_wrist
-        [0.09, -0.06, 0.0],  # l_hip
-        [0.0, -0.41, 0.0],  # l_knee
-        [0.0, -0.40, 0.0],  # l_ankle
-        [0.0, -0.07, 0.13],  # l_toe
-        [-0.09, -0.06, 0.0],  # r_hip
-        [0.0, -0.41, 0.0],  # r_knee
-        [0.0, -0.40, 0.0],  # r_ankle
-        [0.0, -0.07, 0.13],  # r_toe
-    ]
-)
-# Angle channels (rad). Left/right pairs share sign conventions (abduction is outward on both sides).
-DOFS = (
-    "spine_lean",
-    "spine_twist",
-    "spine_side",
-    "head_nod",
-    "l_sh_flex",
-    "l_sh_abd",
-    "l_elbow",
-    "l_elbow_z",
-    "r_sh_flex",
-    "r_sh_abd",
-    "r_elbow",
-    "r_elbow_z",
-    "l_hip_flex",
-    "l_hip_abd",
-    "l_knee",
-    "l_ankle",
-    "r_hip_flex",
-    "r_hip_abd",
-    "r_knee",
-    "r_ankle",
-)
-LEG = -(OFFSETS[11, 1] + OFFSETS[12, 1])  # hip to ankle, 0.81 m
-BODY_SCALE = 0.08  # per-clip body size factor in [1 - 0.08, 1 + 0.08]
-GRAVITY = 9.81
-CONTACT_HEIGHT = (
-    0.12,
-    0.05,
-    0.12,
-    0.05,
-)  # m, for FEET (ankles sit ~7 cm up on a flat foot)
-CONTACT_SPEED = 0.25  # m/s, horizontal
-SKATE_HEIGHT = 0.05  # m
-SKATE_SPEED = 0.2  # m/s
-SPLITS = {"train": (6000, 0), "val": (1200, 2), "test": (1200, 1)}  # (clips, seed)
-
-Angles = Dict[str, np.ndarray]
+FRAMES = 60  # the model's length: 3 s at 20 fps
+SPLITS = ("train", "val", "test")
 
 
-# ---------------------------------------------------------------- small helpers
+class Clips(NamedTuple):
+    """Clips of one split: features float32 [n, frames, F] (zero after each length), labels, lengths [n]."""
+
+    feats: np.ndarray
+    labels: np.ndarray
+    lengths: np.ndarray
 
 
-def _u(rng: np.random.RandomState, lo: float, hi: float, m: int) -> np.ndarray:
-    """Uniform draws [m, 1], to broadcast against time [1, T]."""
-    return rng.uniform(lo, hi, size=(m, 1))
+class Source(NamedTuple):
+    """A data source: what train.py and evaluate.py need, whatever the data."""
 
+    name: str
+    skeleton: Skeleton
+    actions: Tuple[str, ...]
+    frames: int
+    splits: Dict[str, Clips]  # the fixed evaluation clips of train, val and test
+    windows: "Windows"  # random training windows
+    info: dict  # the results' data block (no machine paths)
 
-def _bump(t: np.ndarray, start: np.ndarray, dur: np.ndarray) -> np.ndarray:
-    """sin^2 window: 0 outside [start, start + dur], peak 1 in the middle; C1 smooth."""
-    s = np.clip((t - start) / dur, 0.0, 1.0)
-    return np.sin(np.pi * s) ** 2
-
-
-def _ramp(t: np.ndarray, start: np.ndarray, dur: np.ndarray) -> np.ndarray:
-    """Smoothstep from 0 (before start) to 1 (after start + dur)."""
-    s = np.clip((t - start) / dur, 0.0, 1.0)
-    return s * s * (3.0 - 2.0 * s)
-
-
-def _hermite(s, p0, p1, m0, m1):
-    """Cubic Hermite curve at s in [0, 1] from p0 (slope m0) to p1 (slope m1)."""
-    s2, s3 = s * s, s * s * s
-    return (
-        (2 * s3 - 3 * s2 + 1) * p0
-        + (s3 - 2 * s2 + s) * m0
-        + (-2 * s3 + 3 * s2) * p1
-        + (s3 - s2) * m1
-    )
-
-
-def _leg_ik(z, y):
-    """Sagittal 2-link IK: ankle target (z forward, y up) from the hip, in leg lengths -> (hip
-    flexion, knee flexion) rad, for the default thigh/shin proportions."""
-    a, b = -OFFSETS[11, 1] / LEG, -OFFSETS[12, 1] / LEG
-    d = np.clip(np.sqrt(z * z + y * y), 0.3, 0.999)
-    inner = np.arccos(np.clip((a * a + b * b - d * d) / (2 * a * b), -1, 1))
-    beta = np.arccos(np.clip((a * a + d * d - b * b) / (2 * a * d), -1, 1))
-    return np.arctan2(z, -y) + beta, np.pi - inner
-
-
-def _gait_leg(u, duty, stride, e_edge, e_mid, clear):
-    """One leg over a gait cycle u in [0, 1): stance (u < duty) sweeps the ankle back linearly
-    from +stride to -stride (leg lengths) so the planted foot moves at constant speed; swing is a
-    C1 Hermite back to +stride with the speed matched at both ends, lifted by clear * sin(pi s^0.8).
-    Returns (hip flexion, knee flexion, swing lift in leg lengths), each like u."""
-    s = np.clip((u - duty) / (1.0 - duty), 0.0, 1.0)
-    slope = -2.0 * stride * (1.0 - duty) / duty
-    lift = np.where(u < duty, 0.0, clear * np.sin(np.pi * s**0.8))
-    ext = e_edge + (e_mid - e_edge) * np.sin(np.pi * np.clip(u / duty, 0.0, 1.0)) ** 2
-    z_st = stride * (1.0 - 2.0 * u / duty)
-    y_st = -np.sqrt(np.maximum(ext * ext - z_st * z_st, 0.09))
-    z_sw = _hermite(s, -stride, stride, slope, slope)
-    y_sw = -np.sqrt(e_edge * e_edge - stride * stride) + lift
-    hip, knee = _leg_ik(np.where(u < duty, z_st, z_sw), np.where(u < duty, y_st, y_sw))
-    return hip, knee, lift
-
-
-def _zeros(m: int, t: np.ndarray) -> Angles:
-    """All angle channels at 0, each [m, T]."""
-    return {k: np.zeros((m, t.shape[1])) for k in DOFS}
-
-
-def _mirror(ang: Angles, flip: np.ndarray) -> Angles:
-    """Swap left/right channels (and negate twist/side lean) on clips where flip [m, 1] is True."""
-    out = dict(ang)
-    for k in DOFS:
-        if k.startswith("l_"):
-            r = "r_" + k[2:]
-            out[k] = np.where(flip, ang[r], ang[k])
-            out[r] = np.where(flip, ang[k], ang[r])
-    for k in ("spine_twist", "spine_side"):
-        out[k] = np.where(flip, -ang[k], ang[k])
-    return out
-
-
-def _legs_gait(ang, u_l, duty, stride, e_edge, e_mid, clear, dorsi) -> np.ndarray:
-    """Fill both legs with the gait (toes raised in swing; the right leg half a cycle later);
-    returns the lower of the two swing lifts [m, T] in metres (> 0 only in flight)."""
-    lifts = []
-    for side, u in (("l", u_l), ("r", np.mod(u_l + 0.5, 1.0))):
-        hip, knee, lift = _gait_leg(u, duty, stride, e_edge, e_mid, clear)
-        ang[side + "_hip_flex"], ang[side + "_knee"] = hip, knee
-        ang[side + "_ankle"] = (
-            -dorsi * np.sin(np.pi * np.clip((u - duty) / (1 - duty), 0, 1)) ** 2
+    def conditions(
+        self, split: str, n: int, seed: int
+    ) -> Tuple[np.ndarray, np.ndarray]:
+        """(labels, lengths) of n generated clips: balanced labels, each with the length of a
+        random clip of that label in split (seeded; procedural: lengths drawn as its data's).
+        """
+        labels = np.arange(n) % len(self.actions)
+        if self.name == "procedural":
+            return labels, procedural.clip_lengths(n, 10_000 + seed)
+        clips = self.splits[split]
+        missing = sorted(set(labels.tolist()) - set(clips.labels.tolist()))
+        if missing:
+            raise ValueError(
+                "the %s split has no clip of action %s"
+                % (split, [self.actions[a] for a in missing])
+            )
+        rng = np.random.RandomState([seed, 11])
+        lengths = np.array(
+            [rng.choice(clips.lengths[clips.labels == a]) for a in labels], np.int64
         )
-        ang[side + "_hip_abd"] = ang[side + "_hip_abd"] + 0.03
-        lifts.append(lift)
-    return np.minimum(lifts[0], lifts[1]) * LEG
+        return labels, lengths
 
 
-def _arms_swing(ang, u_l, swing, elbow) -> None:
-    """Arms swing opposite to the legs (left arm forward when the right leg is forward)."""
-    ang["l_sh_flex"] = swing * np.cos(2 * np.pi * (u_l + 0.5))
-    ang["r_sh_flex"] = swing * np.cos(2 * np.pi * u_l)
-    for side in ("l", "r"):
-        ang[side + "_sh_abd"] = ang[side + "_sh_abd"] + 0.12
-        ang[side + "_elbow"] = elbow + 0.3 * elbow * ang[side + "_sh_flex"]
+class Windows:
+    """Random training windows of at most frames frames, cut from per-take features [L, F]."""
+
+    def __init__(self, takes: Sequence[np.ndarray], labels: Sequence[int], frames: int):
+        self.frames = frames
+        self.labels = torch.as_tensor(np.asarray(labels, np.int64))
+        self.lengths = torch.as_tensor([len(t) for t in takes])
+        self.takes = list(takes)
+
+    def __len__(self) -> int:
+        return len(self.takes)
+
+    def sample(self, n: int, generator: torch.Generator) -> Clips:
+        """n windows: takes uniformly at random, starts uniform in [0, L - frames] (seeded by generator)."""
+        idx = torch.randint(0, len(self.takes), (n,), generator=generator)
+        span = (self.lengths[idx] - self.frames + 1).clamp(min=1)
+        start = (torch.rand(n, generator=generator) * span).long()
+        out = np.zeros((n, self.frames, self.takes[0].shape[1]), np.float32)
+        lengths = np.minimum(self.lengths[idx].numpy(), self.frames)
+        for k, (i, s, m) in enumerate(zip(idx.tolist(), start.tolist(), lengths)):
+            out[k, :m] = self.takes[i][s : s + m]
+        return Clips(out, self.labels[idx].numpy(), lengths.astype(np.int64))
 
 
-# ---------------------------------------------------------------- actions
-# Each returns (angles {dof: [m, T]}, heading rate omega [m, T] rad/s, flight lift [m, T] m,
-# extra forward speed during flight [m, T] m/s).
+def centred_window(length: int, frames: int) -> Tuple[int, int]:
+    """(start, length) of the evaluation window of a take of length frames: the centred frames, or all of it."""
+    if length <= frames:
+        return 0, length
+    return (length - frames) // 2, frames
 
 
-def _walk(rng, m, t):
-    """Walking forward: cadence 1.7-2.2 steps/s, duty 0.55-0.62, mild random heading curvature."""
-    ang = _zeros(m, t)
-    f, duty = _u(rng, 0.85, 1.1, m), _u(rng, 0.55, 0.62, m)
-    u_l = np.mod(f * t + _u(rng, 0, 1, m), 1.0)
-    ext = _u(rng, 0.985, 0.998, m), _u(rng, 0.94, 0.97, m)
-    stride, clear = _u(rng, 0.32, 0.46, m), _u(rng, 0.12, 0.2, m)
-    _legs_gait(ang, u_l, duty, stride, ext[0], ext[1], clear, _u(rng, 0.2, 0.4, m))
-    _arms_swing(ang, u_l, _u(rng, 0.15, 0.45, m), _u(rng, 0.15, 0.45, m))
-    ang["spine_lean"] = _u(rng, 0.0, 0.1, m) + 0 * t
-    ang["spine_twist"] = _u(rng, 0.03, 0.1, m) * np.cos(2 * np.pi * u_l)
-    omega = _u(rng, -0.3, 0.3, m) + _u(rng, 0, 0.2, m) * np.sin(
-        2 * np.pi * _u(rng, 0.1, 0.4, m) * t + _u(rng, 0, 2 * np.pi, m)
-    )
-    return ang, omega, 0 * omega, 0 * omega
-
-
-def _run(rng, m, t):
-    """Running: cadence 2.6-3.2 steps/s, duty 0.3-0.38, bent knees and arms, short flights."""
-    ang = _zeros(m, t)
-    f, duty = _u(rng, 1.3, 1.6, m), _u(rng, 0.3, 0.38, m)
-    u_l = np.mod(f * t + _u(rng, 0, 1, m), 1.0)
-    ext = _u(rng, 0.97, 0.99, m), _u(rng, 0.9, 0.93, m)
-    stride, clear = _u(rng, 0.36, 0.48, m), _u(rng, 0.3, 0.45, m)
-    feet = _legs_gait(
-        ang, u_l, duty, stride, ext[0], ext[1], clear, _u(rng, 0.1, 0.3, m)
-    )
-    _arms_swing(ang, u_l, _u(rng, 0.4, 0.7, m), _u(rng, 1.2, 1.6, m))
-    ang["spine_lean"] = _u(rng, 0.12, 0.25, m) + 0 * t
-    ang["spine_twist"] = _u(rng, 0.05, 0.15, m) * np.cos(2 * np.pi * u_l)
-    omega = _u(rng, -0.15, 0.15, m) + 0 * t
-    # Flight between the two stances of a cycle: a ballistic arc of duration tf, height g tf^2 / 8,
-    # on top of the swing feet's own lift (so the pelvis does not drop while both feet rise).
-    v = np.mod(2 * u_l, 1.0)
-    s = np.clip((v - 2 * duty) / (1 - 2 * duty), 0.0, 1.0)
-    tf = (1 - 2 * duty) / (2 * f)
-    lift = GRAVITY * tf**2 / 8 * 4 * s * (1 - s) + feet
-    return ang, omega, lift, 0 * omega
-
-
-def _jump(rng, m, t):
-    """One or two vertical jumps in place or slightly forward: crouch, ballistic flight, landing."""
-    ang = _zeros(m, t)
-    crouch, flight, arms = 0 * t, 0 * t, 0 * t
-    lift = np.zeros((m, t.shape[1]))
-    depth, dur = _u(rng, 0.8, 1.3, m), _u(rng, 0.55, 0.8, m)
-    tf, period = _u(rng, 0.3, 0.45, m), _u(rng, 1.1, 1.5, m)
-    t0 = _u(rng, 0.55, 0.9, m)
-    jumps = rng.randint(1, 3, size=(m, 1))
-    for k in range(2):
-        on = jumps > k
-        up = (
-            t0 + k * period
-        )  # take-off at 90% of the crouch bump, landing at 10% of the next
-        land = up + tf
-        crouch = crouch + on * (
-            _bump(t, up - 0.9 * dur, dur) + _bump(t, land - 0.1 * dur, dur)
-        )
-        s = np.clip((t - up) / tf, 0.0, 1.0)
-        lift = lift + on * GRAVITY * tf**2 / 2 * s * (1 - s)
-        flight = flight + on * ((t >= up) & (t <= land))
-        arms = arms + on * _bump(t, up - 0.3 * dur, tf + 0.6 * dur)
-    knee = depth * crouch
-    for side in ("l", "r"):
-        ang[side + "_knee"] = knee
-        ang[side + "_hip_flex"] = 0.65 * knee
-        ang[side + "_hip_abd"] = 0.05 + 0 * t
-        ang[side + "_sh_flex"] = _u(rng, 1.2, 2.2, m) * arms - 0.4 * knee
-        ang[side + "_sh_abd"] = 0.15 + 0 * t
-        ang[side + "_elbow"] = 0.2 + 0.3 * arms
-    ang["spine_lean"] = 0.35 * knee
-    ang["head_nod"] = -0.15 * knee
-    drift = _u(rng, 0.0, 0.8, m) * flight
-    return ang, 0 * lift, lift, drift
-
-
-def _wave(rng, m, t):
-    """Standing and waving one raised arm (random side): the forearm swings in the frontal plane."""
-    ang = _zeros(m, t)
-    up = _ramp(t, _u(rng, 0.0, 0.6, m), _u(rng, 0.3, 0.6, m))
-    lower = rng.uniform(size=(m, 1)) < 0.5
-    up = up * (1 - lower * _ramp(t, _u(rng, 2.2, 2.6, m), _u(rng, 0.3, 0.4, m)))
-    wave = _u(rng, 0.25, 0.5, m) * np.sin(
-        2 * np.pi * _u(rng, 1.2, 2.5, m) * t + _u(rng, 0, 2 * np.pi, m)
-    )
-    ang["l_sh_abd"] = 0.12 + up * _u(rng, 1.2, 1.8, m)
-    ang["l_sh_flex"] = up * _u(rng, 0.1, 0.5, m)
-    ang["l_elbow_z"] = up * (_u(rng, 0.7, 1.2, m) + wave)
-    ang["l_elbow"] = 0.15 + 0.2 * up
-    ang["r_sh_abd"] = _u(rng, 0.08, 0.2, m) + 0 * t
-    ang["r_elbow"] = _u(rng, 0.1, 0.4, m) + 0 * t
-    ang["spine_side"] = -0.05 * up
-    ang["head_nod"] = _u(rng, -0.1, 0.1, m) + 0 * t
-    for side in ("l", "r"):
-        ang[side + "_knee"] = _u(rng, 0.0, 0.1, m) + 0 * t
-        ang[side + "_hip_flex"] = ang[side + "_knee"] / 2
-        ang[side + "_hip_abd"] = 0.05 + 0 * t
-    z = 0 * up
-    return _mirror(ang, rng.uniform(size=(m, 1)) < 0.5), z, z, z
-
-
-def _turn(rng, m, t):
-    """Stepping in place while the heading rotates at a random rate and sign."""
-    ang = _zeros(m, t)
-    f, duty = _u(rng, 0.8, 1.1, m), _u(rng, 0.55, 0.65, m)
-    u_l = np.mod(f * t + _u(rng, 0, 1, m), 1.0)
-    ext = _u(rng, 0.975, 0.995, m)
-    _legs_gait(
-        ang, u_l, duty, 0.0, ext, ext, _u(rng, 0.08, 0.16, m), _u(rng, 0.1, 0.3, m)
-    )
-    _arms_swing(ang, u_l, _u(rng, 0.05, 0.2, m), _u(rng, 0.1, 0.4, m))
-    sign = np.where(rng.uniform(size=(m, 1)) < 0.5, -1.0, 1.0)
-    pivot = 1 - np.cos(
-        4 * np.pi * (u_l - (duty - 0.5) / 2)
-    )  # 0 in double support, mean 1
-    omega = sign * _u(rng, 0.6, 1.6, m) * _ramp(t, _u(rng, 0.0, 0.4, m), 0.4) * pivot
-    return ang, omega, 0 * omega, 0 * omega
-
-
-def _kick(rng, m, t):
-    """Standing; one leg (random side) kicks forward once or twice, arms out for balance."""
-    ang = _zeros(m, t)
-    dur, height = _u(rng, 0.6, 0.95, m), _u(rng, 1.0, 1.6, m)
-    start = _u(rng, 0.2, 0.8, m)
-    kicks = rng.randint(1, 3, size=(m, 1))
-    pulse, chamber = 0 * t, 0 * t
-    for k in range(2):
-        t0 = start + k * (dur + _u(rng, 0.1, 0.4, m))
-        s = np.clip((t - t0) / dur, 0.0, 1.0)
-        pulse = pulse + (kicks > k) * np.sin(np.pi * s) ** 2
-        chamber = (
-            chamber + (kicks > k) * np.sin(2 * np.pi * s) ** 2
-        )  # bent knee before/after
-    ang["l_hip_flex"] = height * pulse
-    ang["l_knee"] = (
-        height * _u(rng, 0.45, 0.55, m) * chamber
-    )  # knee ~ 2 hip: foot lifts straight up
-    ang["l_ankle"] = 0.5 * pulse**3  # point the toe only once the foot is up
-    ang["l_hip_abd"] = 0.04 + 0 * t
-    ang["r_hip_abd"] = 0.04 + 0 * t
-    ang["l_sh_abd"] = 0.15 + _u(rng, 0.3, 0.7, m) * pulse
-    ang["r_sh_abd"] = 0.15 + _u(rng, 0.3, 0.7, m) * pulse
-    ang["r_sh_flex"] = _u(rng, 0.2, 0.6, m) * pulse
-    ang["l_sh_flex"] = -0.2 * pulse
-    ang["l_elbow"] = 0.3 + 0 * t
-    ang["r_elbow"] = 0.3 + 0.3 * pulse
-    ang["spine_lean"] = -_u(rng, 0.1, 0.25, m) * pulse
-    z = 0 * pulse
-    return _mirror(ang, rng.uniform(size=(m, 1)) < 0.5), z, z, z
-
-
-_MAKERS = (_walk, _run, _jump, _wave, _turn, _kick)
-
-
-# ---------------------------------------------------------------- kinematics
-
-
-def _rot(axis: int, a: np.ndarray) -> np.ndarray:
-    """Rotation matrices float32 [..., 3, 3] by angles a [...] about axis 0 (x), 1 (y) or 2 (z)."""
-    c, s = np.cos(a), np.sin(a)
-    r = np.zeros(a.shape + (3, 3), dtype=np.float32)
-    i, j = [(1, 2), (2, 0), (0, 1)][axis]
-    r[..., axis, axis] = 1.0
-    r[..., i, i], r[..., i, j], r[..., j, i], r[..., j, j] = c, -s, s, c
-    return r
-
-
-def _local_rotations(a: Angles) -> Dict[int, np.ndarray]:
-    """Joint index -> local rotation [n, T, 3, 3] that moves that joint's children."""
-    x = lambda v: _rot(0, v)  # noqa: E731
-    return {
-        1: _rot(1, a["spine_twist"]) @ _rot(2, a["spine_side"]) @ x(a["spine_lean"]),
-        2: x(a["head_nod"]),
-        4: _rot(2, a["l_sh_abd"]) @ x(-a["l_sh_flex"]),
-        5: _rot(2, a["l_elbow_z"]) @ x(-a["l_elbow"]),
-        7: _rot(2, -a["r_sh_abd"]) @ x(-a["r_sh_flex"]),
-        8: _rot(2, -a["r_elbow_z"]) @ x(-a["r_elbow"]),
-        10: _rot(2, a["l_hip_abd"]) @ x(-a["l_hip_flex"]),
-        11: x(a["l_knee"]),
-        12: x(a["l_ankle"]),
-        14: _rot(2, -a["r_hip_abd"]) @ x(-a["r_hip_flex"]),
-        15: x(a["r_knee"]),
-        16: x(a["r_ankle"]),
-    }
-
-
-def _forward_kinematics(a: Angles, offsets: np.ndarray) -> np.ndarray:
-    """Angles {dof: [n, T]} and offsets [n, J, 3] -> body-frame positions [n, T, J, 3], pelvis at 0."""
-    local = _local_rotations(a)
-    n, t = a["spine_lean"].shape
-    pos = [np.zeros((n, t, 3), dtype=np.float32)]
-    glob = {}
-    for j in range(1, J):
-        p, off = PARENTS[j], offsets[:, None, j, :, None].astype(
-            np.float32
-        )  # [n, 1, 3, 1]
-        if p == 0:  # the pelvis does not rotate in the body frame
-            pos.append(np.broadcast_to(off[..., 0], (n, t, 3)))
-            glob[j] = local.pop(j, None)
-            continue
-        pos.append(pos[p] + (glob[p] @ off)[..., 0])
-        if j in local:
-            glob[j] = glob[p] @ local.pop(j)
-    return np.stack(pos, axis=2).astype(np.float64)
-
-
-def _yaw(theta: np.ndarray, v: np.ndarray) -> np.ndarray:
-    """Rotate vectors v [..., 3] by heading theta [...] about +y (theta > 0 turns +z towards +x)."""
-    c, s = np.cos(theta), np.sin(theta)
-    x, y, z = v[..., 0], v[..., 1], v[..., 2]
-    return np.stack([c * x + s * z, y, -s * x + c * z], axis=-1)
-
-
-def _place(body, omega, lift, drift) -> np.ndarray:
-    """Body-frame clips [n, T, J, 3] -> world [n, T, J, 3]: grounded, turned by the integrated
-    heading, and translated so the lowest foot joint stays fixed in xz while it is on the ground.
-    """
-    n, t = omega.shape
-    height = -body[:, :, FEET, 1].min(axis=2) + lift  # lowest foot joint at y = lift
-    theta = np.concatenate(
-        [np.zeros((n, 1)), np.cumsum(omega[:, :-1], axis=1) / FPS], axis=1
-    )
-    turned = _yaw(theta[:, :, None], body)
-    feet = turned[:, :, FEET]
-    low = np.argmin(feet[:, :, :, 1], axis=2)[:, :, None, None]  # [n, T, 1, 1]
-    here = np.take_along_axis(feet[:, :-1], low[:, :-1], axis=2)[:, :, 0]
-    there = np.take_along_axis(feet[:, 1:], low[:, :-1], axis=2)[:, :, 0]
-    step = here - there  # root motion that keeps the anchored foot joint still
-    ground = lift[:, :-1] < 1e-3
-    last = np.maximum.accumulate(np.where(ground, np.arange(t - 1), 0), axis=1)
-    step = np.take_along_axis(
-        step, last[:, :, None], axis=1
-    )  # airborne: keep last velocity
-    forward = _yaw(theta[:, :-1], np.array([0.0, 0.0, 1.0]) + np.zeros((n, t - 1, 3)))
-    step = step + (~ground * drift[:, :-1] / FPS)[:, :, None] * forward
-    root = np.concatenate([np.zeros((n, 1, 3)), np.cumsum(step, axis=1)], axis=1)
-    root[:, :, 1] = height
-    return turned + root[:, :, None, :]
-
-
-# ---------------------------------------------------------------- public API
-
-
-def _noise(rng, n: int, t: np.ndarray) -> np.ndarray:
-    """Low-frequency angle noise [n, T, D]: per channel a sum of 2 random sinusoids (0.15-1 Hz).
-    The right leg gets the left leg's noise (abduction mirrored) so both planted feet move alike.
-    """
-    d = len(DOFS)
-    amp = rng.uniform(0.0, 0.03, size=(n, 1, d, 2))
-    freq = rng.uniform(0.15, 1.0, size=(n, 1, d, 2))
-    phase = rng.uniform(0.0, 2 * np.pi, size=(n, 1, d, 2))
-    noise = (amp * np.sin(2 * np.pi * freq * t[:, :, None, None] + phase)).sum(axis=3)
-    for k in ("hip_flex", "knee", "ankle"):
-        noise[:, :, DOFS.index("r_" + k)] = noise[:, :, DOFS.index("l_" + k)]
-    noise[:, :, DOFS.index("r_hip_abd")] = -noise[:, :, DOFS.index("l_hip_abd")]
-    return noise
-
-
-def generate(n: int, seed: int, frames: int = FRAMES) -> Tuple[np.ndarray, np.ndarray]:
-    """(joints float32 [n, frames, J, 3] in metres, y up; labels int64 [n]) deterministic from seed."""
-    if int(n) != n or n < 1:
-        raise ValueError("n must be an integer >= 1, got n=%r" % (n,))
-    if int(frames) != frames or frames < 2:
-        raise ValueError("frames must be an integer >= 2, got frames=%r" % (frames,))
-    n, frames = int(n), int(frames)
+def split(takes: Sequence[mocap.Take], seed: int = 0) -> Dict[str, List[int]]:
+    """Take indices of train / val / test: every content x style cell shuffled (seeded) and cut by mocap.SPLIT."""
+    cells: Dict[Tuple[int, int], List[int]] = {}
+    for i, t in enumerate(takes):
+        cells.setdefault((t.content, t.style), []).append(i)
+    out: Dict[str, List[int]] = {s: [] for s in SPLITS}
     rng = np.random.RandomState(seed)
-    labels = rng.permutation(np.arange(n) % len(ACTIONS)).astype(np.int64)
-    t = np.arange(frames)[None, :] / FPS
-    ang = {k: np.zeros((n, frames)) for k in DOFS}
-    omega, lift, drift = (np.zeros((n, frames)) for _ in range(3))
-    for a, make in enumerate(_MAKERS):
-        idx = np.nonzero(labels == a)[0]
-        if len(idx) == 0:
-            continue
-        part, omega[idx], lift[idx], drift[idx] = make(rng, len(idx), t)
-        for k in DOFS:
-            ang[k][idx] = part[k]
-    noise = _noise(rng, n, t)
-    for i, k in enumerate(DOFS):
-        ang[k] = ang[k] + noise[:, :, i]
-    for side in ("l", "r"):  # keep the sole level: ankle cancels the shin's pitch
-        ang[side + "_ankle"] = (
-            ang[side + "_ankle"] + ang[side + "_hip_flex"] - ang[side + "_knee"]
-        )
-    scale = rng.uniform(1 - BODY_SCALE, 1 + BODY_SCALE, size=(n, 1, 1))
-    body = _forward_kinematics(ang, OFFSETS[None] * scale)
-    return _place(body, omega, lift, drift).astype(np.float32), labels
+    for key in sorted(cells):
+        idx = list(rng.permutation(cells[key]))
+        n_val = int(round(mocap.SPLIT[1] * len(idx)))
+        n_test = int(round(mocap.SPLIT[2] * len(idx)))
+        out["val"] += idx[:n_val]
+        out["test"] += idx[n_val : n_val + n_test]
+        out["train"] += idx[n_val + n_test :]
+    return {s: sorted(v) for s, v in out.items()}
 
 
-def check_joints(joints: np.ndarray, min_frames: int) -> np.ndarray:
-    """joints as float64 [n, T, J, 3], or ValueError naming the argument."""
-    joints = np.asarray(joints)
-    if joints.ndim != 4 or joints.shape[2:] != (J, 3) or joints.shape[1] < min_frames:
-        raise ValueError(
-            "joints must have shape [n, T>=%d, %d, 3], got joints.shape=%s"
-            % (min_frames, J, joints.shape)
-        )
-    return joints.astype(np.float64)
-
-
-def _check_feats(feats: np.ndarray) -> np.ndarray:
-    """feats as float64 [n, T, N_FEATURES], or ValueError naming the argument."""
-    feats = np.asarray(feats)
-    if feats.ndim != 3 or feats.shape[2] != N_FEATURES or feats.shape[1] < 1:
-        raise ValueError(
-            "feats must have shape [n, T, %d], got feats.shape=%s"
-            % (N_FEATURES, feats.shape)
-        )
-    return feats.astype(np.float64)
-
-
-def _diff(x: np.ndarray) -> np.ndarray:
-    """x[:, t+1] - x[:, t] along axis 1: T-1 frames."""
-    return x[:, 1:] - x[:, :-1]
-
-
-def _pad_last(x: np.ndarray) -> np.ndarray:
-    """Append a copy of the last frame along axis 1: T-1 frames -> T."""
-    return np.concatenate([x, x[:, -1:]], axis=1)
-
-
-def _wrap(a: np.ndarray) -> np.ndarray:
-    """Angles wrapped to (-pi, pi]."""
-    return a - 2 * np.pi * np.ceil((a - np.pi) / (2 * np.pi))
-
-
-def heading(joints: np.ndarray) -> np.ndarray:
-    """Heading [n, T] (rad about +y, 0 = facing +z) from the hips: forward = (l_hip - r_hip) x up."""
-    joints = check_joints(joints, 1)
-    across = joints[:, :, 10] - joints[:, :, 14]
-    return np.arctan2(-across[..., 2], across[..., 0])
-
-
-def contacts(joints: np.ndarray) -> np.ndarray:
-    """Foot contact labels float32 [n, T, 4] for FEET: height below CONTACT_HEIGHT (per joint) and
-    horizontal speed (to the next frame; last frame repeats) below CONTACT_SPEED."""
-    feet = check_joints(joints, 2)[:, :, FEET]
-    speed = _pad_last(np.linalg.norm(_diff(feet)[..., [0, 2]], axis=-1)) * FPS
-    low = feet[..., 1] < np.array(CONTACT_HEIGHT)
-    return (low & (speed < CONTACT_SPEED)).astype(np.float32)
-
-
-def encode(joints: np.ndarray) -> np.ndarray:
-    """Joint positions [n, T, J, 3] -> features float32 [n, T, N_FEATURES] (layout in the docstring)."""
-    p = check_joints(joints, 2)
-    n, t = p.shape[:2]
-    theta = heading(p)
-    root = p[:, :, 0]
-    rvel = _pad_last(_wrap(_diff(theta)))
-    lin = _pad_last(_yaw(-theta[:, :-1], _diff(root))[..., [0, 2]])
-    rel = p[:, :, 1:] - root[:, :, None] * np.array([1.0, 0.0, 1.0])
-    local = _yaw(-theta[:, :, None], rel).reshape(n, t, -1)
-    vel = _pad_last(_yaw(-theta[:, :-1, None], _diff(p))).reshape(n, t, -1)
-    parts = [rvel[..., None], lin, root[..., 1:2], local, vel, contacts(p)]
-    return np.concatenate(parts, axis=2).astype(np.float32)
-
-
-def decode(feats: np.ndarray) -> np.ndarray:
-    """Features [n, T, N_FEATURES] -> joint positions float32 [n, T, J, 3]; the root path is
-    integrated from frame 0 at the origin facing +z (like HumanML3D's recover_from_ric).
-    """
-    f = torch.from_numpy(_check_feats(feats))
-    return decode_torch(f).numpy().astype(np.float32)
-
-
-def decode_torch(f: "torch.Tensor") -> "torch.Tensor":
-    """decode on a tensor [n, T, N_FEATURES] -> [n, T, J, 3], differentiable (the training's geometric losses)."""
-    n, t = f.shape[:2]
-    theta = torch.cat([f.new_zeros(n, 1), torch.cumsum(f[:, :-1, 0], dim=1)], dim=1)
-    c, s = torch.cos(theta), torch.sin(theta)
-    vx, vz = f[..., 1], f[..., 2]
-    step = torch.stack([c * vx + s * vz, torch.zeros_like(vx), -s * vx + c * vz], -1)
-    root = torch.cat([f.new_zeros(n, 1, 3), torch.cumsum(step[:, :-1], dim=1)], dim=1)
-    local = f[:, :, 4 : 4 + (J - 1) * 3].reshape(n, t, J - 1, 3)
-    c, s = c[..., None], s[..., None]
-    x, y, z = local[..., 0], local[..., 1], local[..., 2]
-    rest = torch.stack([c * x + s * z, y, -s * x + c * z], -1) + root[:, :, None]
-    root = torch.stack([root[..., 0], f[:, :, 3], root[..., 2]], -1)
-    return torch.cat([root[:, :, None], rest], dim=2)
-
-
-def clip_lengths(n: int, seed: int) -> np.ndarray:
-    """Clip lengths int64 [n], uniform in [MIN_FRAMES, FRAMES], deterministic from seed."""
-    return np.random.RandomState([seed, 7]).randint(MIN_FRAMES, FRAMES + 1, n)
-
-
-def frame_mask(lengths, frames: int = FRAMES) -> np.ndarray:
-    """Bool [n, frames]: True on the real frames (t < length) of each clip."""
-    lengths = np.asarray(lengths)
-    if lengths.ndim != 1 or (lengths < 1).any() or (lengths > frames).any():
-        raise ValueError(
-            "lengths must be [n] in [1, %d], got lengths=%r" % (frames, lengths)
-        )
-    return np.arange(frames)[None, :] < lengths[:, None]
-
-
-def encode_padded(joints: np.ndarray, lengths) -> np.ndarray:
-    """Joints [n, T, J, 3] and lengths [n] -> features [n, T, F]: each clip encoded on its first
-    length frames (so its last real frame repeats the velocities before it), zeros after.
-    """
-    p = check_joints(joints, 2)
-    lengths = np.asarray(lengths)
-    frame_mask(lengths, p.shape[1])
-    out = np.zeros(p.shape[:2] + (N_FEATURES,), np.float32)
-    for n in np.unique(lengths):
-        idx = np.nonzero(lengths == n)[0]
-        out[idx, :n] = encode(p[idx, :n])
-    return out
-
-
-def dataset(split: str) -> Tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """('train' | 'val' | 'test') -> (features float32 [n, FRAMES, F] zero-padded, labels int64 [n],
-    lengths int64 [n]); clips generate(n, seed) of SPLITS, cut to clip_lengths(n, seed).
-    """
-    if split not in SPLITS:
-        raise ValueError(
-            "split must be one of %s, got split=%r" % (sorted(SPLITS), split)
-        )
-    n, seed = SPLITS[split]
-    joints, labels = generate(n, seed)
-    lengths = clip_lengths(n, seed)
-    return encode_padded(joints, lengths), labels, lengths
-
-
-def stats(feats: np.ndarray, lengths=None) -> Tuple[np.ndarray, np.ndarray]:
-    """Per-feature (mean, std) float32 [F] over the real frames of [n, T, F]; std floored at 1e-2
-    of the mean std (and 1e-6), so normalising never divides by ~0 (e.g. for rare contacts).
-    """
-    f = _check_feats(feats)
-    if lengths is not None:
-        f = f[frame_mask(lengths, f.shape[1])][None]
-    mean, std = f.mean(axis=(0, 1)), f.std(axis=(0, 1))
-    std = np.maximum(std, max(1e-2 * std.mean(), 1e-6))
-    return mean.astype(np.float32), std.astype(np.float32)
-
-
-def skating(joints: np.ndarray, lengths=None) -> np.ndarray:
-    """Foot-skating ratio per clip float32 [n]: the fraction of (frame step t -> t+1 within the clip's
-    length, foot) pairs in which a joint of that foot (ankle or toe) is below SKATE_HEIGHT at both
-    t and t+1 while moving horizontally faster than SKATE_SPEED (m/s) between them."""
-    feet = check_joints(joints, 2)[:, :, FEET]
-    n, t = feet.shape[:2]
-    steps = frame_mask(np.full(n, t) if lengths is None else lengths, t)[
-        :, 1:
-    ]  # t+1 real
-    if (steps.sum(1) < 1).any():
-        raise ValueError(
-            "every clip needs >= 2 real frames, got lengths=%r" % (lengths,)
-        )
-    low = (feet[:, :-1, :, 1] < SKATE_HEIGHT) & (feet[:, 1:, :, 1] < SKATE_HEIGHT)
-    speed = (
-        np.linalg.norm(feet[:, 1:, :, [0, 2]] - feet[:, :-1, :, [0, 2]], axis=-1) * FPS
+def _procedural(frames: int) -> Source:
+    skel = procedural.SKELETON
+    splits = {s: Clips(*procedural.dataset(s)) for s in SPLITS}
+    train = splits["train"]
+    takes = [f[:n] for f, n in zip(train.feats, train.lengths)]
+    info = dict(
+        name="procedural",
+        description="spg_motion.testbed.procedural: an 18-joint skeleton, six actions",
+        fps=skel.fps,
+        frames=frames,
+        joints=skel.n_joints,
+        actions=list(procedural.ACTIONS),
+        splits={
+            s: dict(clips=len(c.labels), frames=int(c.lengths.sum()))
+            for s, c in splits.items()
+        },
     )
-    skid = low & (speed > SKATE_SPEED)
-    per_foot = (
-        skid[:, :, 0::2] | skid[:, :, 1::2]
-    )  # [n, T-1, 2]: ankle or toe of each foot
-    per_step = per_foot.mean(axis=2) * steps
-    return (per_step.sum(1) / steps.sum(1)).astype(np.float32)
+    return Source(
+        "procedural",
+        skel,
+        tuple(procedural.ACTIONS),
+        frames,
+        splits,
+        Windows(takes, train.labels, frames),
+        info,
+    )
+
+
+def _mocap(root: str, frames: int, seed: int, progress: bool) -> Source:
+    ds = mocap.load(root, progress=progress)
+    skel = ds.skeleton
+    parts = split(ds.takes, seed)
+    feats = [features.encode(t.joints[None], skel)[0] for t in ds.takes]
+    splits = {}
+    for s, idx in parts.items():
+        clips = np.zeros((len(idx), frames, skel.n_features), np.float32)
+        lengths = np.zeros(len(idx), np.int64)
+        for k, i in enumerate(idx):
+            a, m = centred_window(len(feats[i]), frames)
+            clips[k, :m], lengths[k] = feats[i][a : a + m], m
+        labels = np.array([ds.takes[i].content for i in idx], np.int64)
+        splits[s] = Clips(clips, labels, lengths)
+    train = parts["train"]
+    windows = Windows(
+        [feats[i] for i in train], [ds.takes[i].content for i in train], frames
+    )
+    names = mocap.display_names(ds.contents)
+    info = dict(
+        name=mocap.NAME,
+        source=mocap.SOURCE,
+        license=mocap.LICENSE,
+        citation=mocap.CITATION,
+        fps=skel.fps,
+        source_fps=list(ds.source_fps),
+        frames=frames,
+        joints=skel.n_joints,
+        skeleton=list(skel.names),
+        actions=list(names),
+        styles=list(mocap.display_names(ds.styles)),
+        split_seed=seed,
+        split_rule="by take, every content x style cell shuffled and cut %d/%d/%d %%"
+        % tuple(round(100 * v) for v in mocap.SPLIT),
+        windows="training: a random %d-frame window of each longer take; evaluation: "
+        "the centred %d frames of each longer take; shorter takes whole"
+        % (frames, frames),
+        splits={
+            s: dict(
+                takes=len(idx),
+                frames=int(sum(len(ds.takes[i].joints) for i in idx)),
+                window_frames=int(splits[s].lengths.sum()),
+            )
+            for s, idx in parts.items()
+        },
+        skipped=len(ds.skipped),
+    )
+    return Source(mocap.NAME, skel, names, frames, splits, windows, info)
+
+
+def source(
+    data_dir: Optional[str] = None,
+    frames: int = FRAMES,
+    seed: int = 0,
+    progress: bool = False,
+) -> Source:
+    """The mocap source of data_dir (a Bandai Namco Research layout), or the procedural one if None."""
+    if data_dir is None:
+        return _procedural(frames)
+    return _mocap(data_dir, frames, seed, progress)
+
+
+def summary(root: str) -> str:
+    """What python -m spg_motion.testbed.data prints for a dataset directory."""
+    ds = mocap.load(root, progress=True)
+    frames = sum(len(t.joints) for t in ds.takes)
+    names = mocap.display_names(ds.contents)
+    styles = mocap.display_names(ds.styles)
+    lines = [
+        "%s: %d takes, %d frames at %g fps (%.1f min; source %s fps), %d joints: %s"
+        % (
+            root,
+            len(ds.takes),
+            frames,
+            ds.skeleton.fps,
+            frames / ds.skeleton.fps / 60,
+            "/".join("%g" % f for f in ds.source_fps),
+            ds.skeleton.n_joints,
+            ", ".join(ds.skeleton.names),
+        ),
+        "feet %s, hips %s, floor heights %s m"
+        % (
+            [ds.skeleton.names[j] for j in ds.skeleton.feet],
+            [ds.skeleton.names[j] for j in ds.skeleton.hips],
+            [round(h, 3) for h in ds.skeleton.floor],
+        ),
+        "contents (%d):" % len(names),
+    ]
+    for c, name in enumerate(names):
+        takes = [t for t in ds.takes if t.content == c]
+        n = sum(len(t.joints) for t in takes)
+        lines.append(
+            "  %d %-22s %4d takes %6d frames %6.1f s"
+            % (c, name, len(takes), n, n / ds.skeleton.fps)
+        )
+    lines.append(
+        "styles (%d): %s"
+        % (
+            len(styles),
+            ", ".join(
+                "%s %d" % (s, sum(t.style == k for t in ds.takes))
+                for k, s in enumerate(styles)
+            ),
+        )
+    )
+    parts = split(ds.takes)
+    lines.append(
+        "splits (seed 0): "
+        + ", ".join("%s %d takes" % (s, len(parts[s])) for s in SPLITS)
+    )
+    lines.append("skipped %d file(s)%s" % (len(ds.skipped), ":" if ds.skipped else ""))
+    lines += ["  %s: %s" % s for s in ds.skipped]
+    return "\n".join(lines)
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(
+        prog="python -m spg_motion.testbed.data", description=__doc__.split("\n")[0]
+    )
+    p.add_argument("--data", required=True, help="a dataset directory (data/, cfg/)")
+    a = p.parse_args(argv)
+    try:
+        print(summary(a.data))
+    except ValueError as e:
+        print("error: %s" % e)
+        return 1
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,26 +1,30 @@
-"""Metrics on decoded joint positions ``[N, T, J, 3]`` (metres, y up, 20 fps) of clips with ``lengths``
-``[N]`` (real frames ``t < length``; ``None`` = all frames), as in the paper's tables.
+"""Metrics on decoded joint positions ``[N, T, J, 3]`` (metres, y up, the skeleton's frame rate) of
+clips with ``lengths`` ``[N]`` (real frames ``t < length``; ``None`` = all frames), as in the
+paper's tables; every function takes the ``features.Skeleton`` of the joints.
 
 - ``frechet``: Fréchet distance between two feature sets (the evaluator's, FID-style);
 - ``kinematic_features``: per-clip joint speed, acceleration and velocity spectrum statistics,
   whose Fréchet distance (``fid_kinematic``) sees jitter that the classifier features miss;
-- ``diversity``: mean distance between random pairs of feature vectors (MDM's);
+- ``diversity``, ``multimodality``: MDM's action-to-motion definitions (mean feature distance of
+  200 random pairs; of 20 random same-action pairs per action);
 - ``accuracy``: the evaluator's action accuracy against the conditioning labels;
-- ``foot_skating``: the share of frame steps in which a foot on the ground skids (``data.skating``);
+- ``foot_skating``: the share of frame steps in which a foot on the ground skids (``features.skating``);
 - ``speed_accel``: mean joint speed (m/s) and acceleration (m/s^2), the paper's Fig. 5 side effect.
 
-``Evaluator`` is a small 1D-conv action classifier trained here on the real training clips;
+``Evaluator`` is a small 1D-conv action classifier trained here on the real training clips (as
+MDM's action-to-motion evaluation uses a pretrained recogniser);
 its penultimate layer (``FEATURES`` wide, scaled so that real training clips have mean per-dimension
 variance 1) is the feature space of ``frechet`` and ``diversity``.
 """
 
-from typing import Optional, Tuple
+from typing import Callable, Optional, Tuple
 
 import numpy as np
 import torch
 from torch import nn
 
-from spg_motion.testbed import data
+from spg_motion.testbed import features
+from spg_motion.testbed.features import Skeleton
 
 FEATURES = 32
 
@@ -46,14 +50,34 @@ def frechet(a: np.ndarray, b: np.ndarray) -> float:
 
 
 def diversity(feats: np.ndarray, pairs: int = 200, seed: int = 0) -> float:
-    """Mean L2 distance between `pairs` random pairs of distinct rows of feats [N, D]."""
+    """MDM's diversity: mean L2 distance of `pairs` pairs of rows of feats [N, D], both drawn uniformly."""
     f = np.asarray(feats, np.float64)
     if f.ndim != 2 or len(f) < 2:
         raise ValueError("feats must be [N>=2, D], got shape %s" % (f.shape,))
     rng = np.random.RandomState(seed)
-    i = rng.randint(0, len(f), pairs)
-    j = (i + rng.randint(1, len(f), pairs)) % len(f)
+    i, j = rng.randint(0, len(f), pairs), rng.randint(0, len(f), pairs)
     return float(np.linalg.norm(f[i] - f[j], axis=1).mean())
+
+
+def multimodality(
+    feats: np.ndarray, labels: np.ndarray, n_labels: int, times: int = 20, seed: int = 0
+) -> float:
+    """MDM's multimodality: for every label present, `times` pairs of its rows of feats [N, D] drawn
+    uniformly; the summed L2 distances over times * n_labels (a label with no row adds none).
+    """
+    f, labels = np.asarray(feats, np.float64), np.asarray(labels)
+    if f.ndim != 2 or labels.shape != (len(f),):
+        raise ValueError(
+            "feats [N, D] and labels [N], got %s and %s" % (f.shape, labels.shape)
+        )
+    rng = np.random.RandomState(seed)
+    total = 0.0
+    for a in range(n_labels):
+        rows = np.nonzero(labels == a)[0]
+        if len(rows):
+            i, j = rng.choice(rows, times), rng.choice(rows, times)
+            total += np.linalg.norm(f[i] - f[j], axis=1).sum()
+    return float(total / (times * n_labels))
 
 
 def accuracy(logits: np.ndarray, labels: np.ndarray) -> float:
@@ -66,16 +90,16 @@ def accuracy(logits: np.ndarray, labels: np.ndarray) -> float:
     return float((logits.argmax(1) == labels).mean())
 
 
-def foot_skating(joints, lengths=None) -> float:
-    """Mean of ``data.skating``: (frame step, foot) pairs with ankle or toe on the ground (< 5 cm) moving > 0.2 m/s."""
-    return float(data.skating(joints, lengths).mean())
+def foot_skating(joints, skel: Skeleton, lengths=None) -> float:
+    """Mean of ``features.skating``: (frame step, foot) pairs with foot or toe on the ground (within 5 cm of its floor height) moving > 0.2 m/s."""
+    return float(features.skating(joints, skel, lengths).mean())
 
 
 def _lengths(joints: np.ndarray, lengths, min_frames: int) -> np.ndarray:
     """lengths as int [N] (all frames if None), each >= min_frames, or ValueError."""
     n, t = joints.shape[:2]
     lengths = np.full(n, t) if lengths is None else np.asarray(lengths)
-    data.frame_mask(lengths, t)
+    features.frame_mask(lengths, t)
     if (lengths < min_frames).any():
         raise ValueError(
             "need lengths >= %d, got lengths=%r" % (min_frames, lengths.tolist())
@@ -83,36 +107,38 @@ def _lengths(joints: np.ndarray, lengths, min_frames: int) -> np.ndarray:
     return lengths
 
 
-def speed_accel(joints, lengths=None, fps: float = data.FPS) -> Tuple[float, float]:
+def speed_accel(joints, skel: Skeleton, lengths=None) -> Tuple[float, float]:
     """(mean joint speed m/s, mean joint acceleration magnitude m/s^2) over the real frames of joints [N, T, J, 3]."""
-    j = data.check_joints(joints, 3)
+    j = features.check_joints(joints, 3, skel)
     lengths = _lengths(j, lengths, 3)
+    fps = skel.fps
     v = np.linalg.norm(np.diff(j, axis=1), axis=-1) * fps
     a = np.linalg.norm(np.diff(j, 2, axis=1), axis=-1) * fps * fps
-    mv = data.frame_mask(lengths - 1, v.shape[1])[..., None] * np.ones(v.shape)
-    ma = data.frame_mask(lengths - 2, a.shape[1])[..., None] * np.ones(a.shape)
+    mv = features.frame_mask(lengths - 1, v.shape[1])[..., None] * np.ones(v.shape)
+    ma = features.frame_mask(lengths - 2, a.shape[1])[..., None] * np.ones(a.shape)
     return float((v * mv).sum() / mv.sum()), float((a * ma).sum() / ma.sum())
 
 
-# Joint groups of the kinematic statistics: root, torso and head, arms, legs, feet.
-GROUPS = ((0,), (1, 2, 3), (4, 5, 6, 7, 8, 9), (10, 11, 14, 15), data.FEET)
-HIGH_HZ = 4.0  # the velocity spectrum's "high" band starts here (Nyquist: 10 Hz)
+HIGH_HZ = (
+    4.0  # the velocity spectrum's "high" band starts here (Nyquist at 20 fps: 10 Hz)
+)
 
 
-def kinematic_features(joints, lengths=None, fps: float = data.FPS) -> np.ndarray:
-    """Per clip [N, 3 * len(GROUPS)]: for each joint group, log mean speed, log mean acceleration and
-    the share of velocity energy above HIGH_HZ, over the clip's real frames (float64).
+def kinematic_features(joints, skel: Skeleton, lengths=None) -> np.ndarray:
+    """Per clip [N, 15]: for each joint group of skel.groups() (root, torso, arms, legs, feet), log
+    mean speed, log mean acceleration and the share of velocity energy above HIGH_HZ (float64).
     """
-    j = data.check_joints(joints, 4)
+    j = features.check_joints(joints, 4, skel)
     lengths = _lengths(j, lengths, 4)
-    out = np.zeros((len(j), 3 * len(GROUPS)))
+    fps, groups = skel.fps, skel.groups()
+    out = np.zeros((len(j), 3 * len(groups)))
     for n in np.unique(lengths):
         idx = np.nonzero(lengths == n)[0]
         v = np.diff(j[idx, :n], axis=1) * fps  # [m, n-1, J, 3]
         a = np.diff(v, axis=1) * fps
         spec = np.abs(np.fft.rfft(v - v.mean(1, keepdims=True), axis=1)) ** 2
         freqs = np.fft.rfftfreq(n - 1, 1.0 / fps)
-        for g, joints_g in enumerate(GROUPS):
+        for g, joints_g in enumerate(groups):
             jg = list(joints_g)
             speed = np.linalg.norm(v[:, :, jg], axis=-1).mean(axis=(1, 2))
             accel = np.linalg.norm(a[:, :, jg], axis=-1).mean(axis=(1, 2))
@@ -128,11 +154,7 @@ class Evaluator(nn.Module):
     """Action classifier on joints [N, T, J, 3] -> (features [N, FEATURES], logits [N, C])."""
 
     def __init__(
-        self,
-        mean: np.ndarray,
-        std: np.ndarray,
-        n_actions: int = len(data.ACTIONS),
-        width: int = 128,
+        self, mean: np.ndarray, std: np.ndarray, n_actions: int, width: int = 128
     ):
         super().__init__()
         self.register_buffer("mean", torch.as_tensor(mean, dtype=torch.float32))
@@ -182,7 +204,11 @@ def evaluator_input(joints: torch.Tensor, lengths: torch.Tensor) -> torch.Tensor
 
 def _tensors(joints, lengths) -> Tuple[torch.Tensor, torch.Tensor]:
     """joints, lengths (None = all frames) as float32 [N, T, J, 3] and long [N] tensors (validated)."""
-    j = data.check_joints(joints, 3)
+    j = np.asarray(joints, np.float64)
+    if j.ndim != 4 or j.shape[-1] != 3 or j.shape[1] < 3:
+        raise ValueError(
+            "joints must have shape [n, T>=3, J, 3], got joints.shape=%s" % (j.shape,)
+        )
     return torch.as_tensor(j, dtype=torch.float32), torch.as_tensor(
         _lengths(j, lengths, 3), dtype=torch.long
     )
@@ -199,18 +225,29 @@ def joint_stats(joints: np.ndarray, lengths=None) -> Tuple[np.ndarray, np.ndarra
 def train_evaluator(
     joints: np.ndarray,
     labels: np.ndarray,
-    lengths=None,
+    lengths,
+    n_actions: int,
     epochs: int = 15,
     seed: int = 0,
+    resample: Optional[
+        Callable[[int], Tuple[np.ndarray, np.ndarray, np.ndarray]]
+    ] = None,
 ) -> Evaluator:
-    """Fit an Evaluator on real clips (cross-entropy, Adam, batch 128); returns it in eval mode."""
+    """Fit an Evaluator on real clips (cross-entropy, Adam, batch 128); returns it in eval mode.
+
+    resample(epoch) -> (joints, labels, lengths): fresh clips for every epoch after the first
+    (random windows of the training takes); the input normalisation comes from the first clips.
+    """
     torch.manual_seed(seed)
-    model = Evaluator(*joint_stats(joints, lengths))
+    model = Evaluator(*joint_stats(joints, lengths), n_actions=n_actions)
     opt = torch.optim.Adam(model.parameters(), 1e-3)
     x, n = _tensors(joints, lengths)
     y = torch.as_tensor(labels)
     g = torch.Generator().manual_seed(seed)
-    for _ in range(epochs):
+    for epoch in range(epochs):
+        if resample is not None and epoch > 0:
+            j2, l2, n2 = resample(epoch)
+            (x, n), y = _tensors(j2, n2), torch.as_tensor(l2)
         for idx in torch.randperm(len(x), generator=g).split(128):
             loss = nn.functional.cross_entropy(model(x[idx], n[idx])[1], y[idx])
             opt.zero_grad()
@@ -243,28 +280,33 @@ class Reference:
     kinematic features, so that distances to different reference sets share one unit.
     """
 
-    def __init__(self, evaluator, joints, lengths, scale_joints, scale_lengths):
-        self.evaluator = evaluator
-        k = kinematic_features(scale_joints, scale_lengths)
+    def __init__(
+        self, evaluator, skel: Skeleton, joints, lengths, scale_joints, scale_lengths
+    ):
+        self.evaluator, self.skel = evaluator, skel
+        k = kinematic_features(scale_joints, skel, scale_lengths)
         self.kin_mean, self.kin_std = k.mean(0), np.maximum(k.std(0), 1e-6)
         self.feats = embed(evaluator, joints, lengths)[0]
         self.kin = self.kinematic(joints, lengths)
 
     def kinematic(self, joints, lengths) -> np.ndarray:
         """kinematic_features in units of the training clips' spread."""
-        return (kinematic_features(joints, lengths) - self.kin_mean) / self.kin_std
+        return (
+            kinematic_features(joints, self.skel, lengths) - self.kin_mean
+        ) / self.kin_std
 
 
 def all_metrics(ref: Reference, joints, lengths, labels) -> dict:
     """Every metric of generated joints [N, T, J, 3] (lengths [N], conditioning labels [N]) against ref."""
     feats, logits = embed(ref.evaluator, joints, lengths)
-    speed, accel = speed_accel(joints, lengths)
+    speed, accel = speed_accel(joints, ref.skel, lengths)
     return dict(
         fid=frechet(feats, ref.feats),
         fid_kinematic=frechet(ref.kinematic(joints, lengths), ref.kin),
         diversity=diversity(feats),
+        multimodality=multimodality(feats, labels, logits.shape[1]),
         accuracy=accuracy(logits, labels),
-        skating=foot_skating(joints, lengths),
+        skating=foot_skating(joints, ref.skel, lengths),
         speed=speed,
         accel=accel,
     )

@@ -154,7 +154,7 @@ def load(path: str):
     model = Denoiser(**ck["config"])
     model.load_state_dict({k: v.float() for k, v in ck["state"].items()})
     ev = ck["evaluator"]
-    evaluator = Evaluator(ev["mean"], ev["std"])
+    evaluator = Evaluator(ev["mean"], ev["std"], n_actions=ev["head.1.weight"].shape[0])
     evaluator.load_state_dict(ev)
     return (
         model.eval(),

@@ -1,13 +1,15 @@
-"""``python -m spg_motion.testbed.train``: fit the evaluator and the denoiser on the procedural data, seeded.
+"""``python -m spg_motion.testbed.train --data DIR``: fit the evaluator and the denoiser on real motion capture, seeded.
 
-The denoiser learns x0 from x_t (MSE on the real frames, MDM's masked objective) at uniform
-timesteps of the 50-step cosine schedule, on normalised features ``[B, F, 1, T]`` of clips of
-1.5 to 3 s padded to 3 s (``y['mask']``), with 10% action dropout; ``--vel`` and ``--fc`` add
-MDM's geometric losses on the decoded joints (joint velocities, feet in ground contact; off by
-default, see docs/testbed.md). A fixed number of steps (not a time budget) keeps the result
-reproducible: the same seed and thread count give the same checkpoint bit for bit. The default
-(12000 steps of 64, AdamW 1e-3 with warm-up and cosine decay, EMA 0.995) takes about 45 minutes
-on 2 CPU cores. Writes one checkpoint (denoiser, feature statistics, evaluator).
+The data come from ``spg_motion.testbed.data.source`` (``--data DIR``: a Bandai Namco Research
+dataset directory; without it, the procedural motion). The action recogniser (the evaluator) is
+fitted first on the training takes, a fresh random window of each per epoch. The denoiser learns x0
+from x_t (MSE on the real frames, MDM's masked objective) at uniform timesteps of the 50-step
+cosine schedule, on normalised features ``[B, F, 1, T]`` of random training windows of up to 3 s
+(``y['mask']``), with 10% action dropout so that CFG works; ``--vel`` and ``--fc`` add MDM's
+geometric losses on the decoded joints (joint velocities, feet in ground contact; off by default,
+see docs/testbed.md). A fixed number of steps (not a time budget) keeps the result reproducible:
+the same data, seed and thread count give the same checkpoint bit for bit. Writes one checkpoint
+(denoiser, feature statistics, evaluator, and what data it was trained on).
 """
 
 import argparse
@@ -20,7 +22,7 @@ from tqdm import tqdm
 
 import spg_core
 
-from spg_motion.testbed import data, metrics
+from spg_motion.testbed import data, features, metrics
 from spg_motion.testbed.model import Denoiser, make_diffusion, save
 
 CHECKPOINT = os.path.join(os.path.dirname(os.path.abspath(__file__)), "checkpoint.pt")
@@ -30,7 +32,7 @@ def to_model(feats: np.ndarray, mean: np.ndarray, std: np.ndarray, lengths=None)
     """Features [N, T, F] -> normalised model layout [N, F, 1, T] (padding frames, if lengths, zero)."""
     x = (feats - mean) / std
     if lengths is not None:
-        x = x * data.frame_mask(lengths, feats.shape[1])[..., None]
+        x = x * features.frame_mask(lengths, feats.shape[1])[..., None]
     return torch.as_tensor(x, dtype=torch.float32).permute(0, 2, 1)[:, :, None]
 
 
@@ -39,9 +41,9 @@ def from_model(x: torch.Tensor, mean: np.ndarray, std: np.ndarray) -> np.ndarray
     return x[:, :, 0].permute(0, 2, 1).detach().cpu().numpy() * std + mean
 
 
-def model_mask(lengths) -> torch.Tensor:
-    """y['mask'] of clips with these lengths: bool [N, 1, 1, FRAMES], True on real frames."""
-    return torch.as_tensor(data.frame_mask(lengths))[:, None, None, :]
+def model_mask(lengths, frames: int) -> torch.Tensor:
+    """y['mask'] of clips with these lengths: bool [N, 1, 1, frames], True on real frames."""
+    return torch.as_tensor(features.frame_mask(lengths, frames))[:, None, None, :]
 
 
 def masked_mse(out: torch.Tensor, x0: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
@@ -52,20 +54,21 @@ def masked_mse(out: torch.Tensor, x0: torch.Tensor, mask: torch.Tensor) -> torch
 
 def loss_fn(out, x0, mask, geo=None) -> torch.Tensor:
     """The x0 MSE on real frames, plus MDM's geometric losses on the decoded joints
-    (geo = (mean, std, vel, fc)): vel times the MSE of joint velocities (m/s) and fc times the
-    squared velocity of feet in ground contact (the ground truth's contact labels)."""
+    (geo = (mean, std, vel, fc, skeleton)): vel times the MSE of joint velocities (m/s) and fc
+    times the squared velocity of feet in ground contact (the ground truth's contact labels).
+    """
     loss = masked_mse(out, x0, mask)
     if geo is not None and (geo[2] or geo[3]):
-        mean, std, vel, fc = geo
+        mean, std, vel, fc, skel = geo
         feats = lambda v: v[:, :, 0].permute(0, 2, 1) * std + mean  # noqa: E731
         f_gt = feats(x0)
-        v_out = torch.diff(data.decode_torch(feats(out)), dim=1) * data.FPS
-        v_gt = torch.diff(data.decode_torch(f_gt), dim=1) * data.FPS
+        v_out = torch.diff(features.decode_torch(feats(out), skel), dim=1) * skel.fps
+        v_gt = torch.diff(features.decode_torch(f_gt, skel), dim=1) * skel.fps
         step = (mask[:, 0, 0, 1:] & mask[:, 0, 0, :-1]).to(out.dtype)  # [B, T-1]
         err = ((v_out - v_gt) ** 2).sum(-1).mean(-1)
         loss = loss + vel * (err * step).sum() / step.sum()
-        contact = f_gt[:, :-1, -len(data.FEET) :] * step[..., None]  # [B, T-1, 4]
-        slide = (v_out[:, :, list(data.FEET)] ** 2).sum(-1)
+        contact = f_gt[:, :-1, -len(skel.feet) :] * step[..., None]  # [B, T-1, 4]
+        slide = (v_out[:, :, list(skel.feet)] ** 2).sum(-1)
         loss = loss + fc * (slide * contact).sum() / contact.sum().clamp(min=1.0)
     return loss
 
@@ -89,6 +92,12 @@ def parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="python -m spg_motion.testbed.train", description=__doc__.split("\n")[0]
     )
+    p.add_argument(
+        "--data",
+        default=None,
+        metavar="DIR",
+        help="a Bandai Namco Research dataset directory (data/, cfg/); default: procedural motion",
+    )
     p.add_argument("--out", default=CHECKPOINT)
     p.add_argument("--steps", type=int, default=12000)
     p.add_argument("--batch", type=int, default=64)
@@ -107,8 +116,20 @@ def parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--threads", type=int, default=2)
-    p.add_argument("--evaluator-epochs", type=int, default=10)
+    p.add_argument("--evaluator-epochs", type=int, default=30)
+    p.add_argument("--split-seed", type=int, default=0, help="seed of the take split")
     return p
+
+
+def evaluator_windows(src: data.Source, seed: int):
+    """resample(epoch) for metrics.train_evaluator: a fresh random window of every training take, decoded."""
+
+    def resample(epoch: int):
+        g = torch.Generator().manual_seed(1000 * seed + epoch)
+        w = src.windows.sample(len(src.windows), g)
+        return features.decode(w.feats, src.skeleton), w.labels, w.lengths
+
+    return resample
 
 
 def main(argv=None):
@@ -118,29 +139,36 @@ def main(argv=None):
         p.error("--steps and --batch must be >= 1, got %d and %d" % (a.steps, a.batch))
     torch.set_num_threads(a.threads)
     t0 = time.perf_counter()
-    feats, labels, lengths = data.dataset("train")
-    test_feats, test_labels, test_lengths = data.dataset("test")
-    mean, std = data.stats(feats, lengths)
+    src = data.source(a.data, seed=a.split_seed, progress=True)
+    skel, frames = src.skeleton, src.frames
+    train, test = src.splits["train"], src.splits["test"]
+    mean, std = features.stats(train.feats, train.lengths)
 
-    print("evaluator: %d epochs on %d real clips" % (a.evaluator_epochs, len(feats)))
-    evaluator = metrics.train_evaluator(
-        data.decode(feats), labels, lengths, a.evaluator_epochs, a.seed
+    print(
+        "evaluator: %d epochs on %d real %s clips"
+        % (a.evaluator_epochs, len(train.labels), src.name)
     )
-    _, logits = metrics.embed(evaluator, data.decode(test_feats), test_lengths)
-    eval_acc = metrics.accuracy(logits, test_labels)
+    evaluator = metrics.train_evaluator(
+        features.decode(train.feats, skel),
+        train.labels,
+        train.lengths,
+        len(src.actions),
+        a.evaluator_epochs,
+        a.seed,
+        resample=evaluator_windows(src, a.seed) if a.data else None,
+    )
+    _, logits = metrics.embed(
+        evaluator, features.decode(test.feats, skel), test.lengths
+    )
+    eval_acc = metrics.accuracy(logits, test.labels)
     print("evaluator test accuracy %.3f" % eval_acc)
 
     torch.manual_seed(a.seed)
     diffusion = make_diffusion()
     abar = torch.from_numpy(diffusion.alphas_cumprod).float()
-    geo = (torch.as_tensor(mean), torch.as_tensor(std), a.vel, a.fc)
+    geo = (torch.as_tensor(mean), torch.as_tensor(std), a.vel, a.fc, skel)
     model = Denoiser(
-        data.N_FEATURES,
-        len(data.ACTIONS),
-        data.FRAMES,
-        d=a.d,
-        layers=a.layers,
-        ff=a.ff,
+        skel.n_features, len(src.actions), frames, d=a.d, layers=a.layers, ff=a.ff
     )
     opt = torch.optim.AdamW(model.parameters(), a.lr, weight_decay=0.0)
     warm = min(200, a.steps // 10 + 1)
@@ -149,15 +177,15 @@ def main(argv=None):
         lambda s: min(1.0, (s + 1) / warm) * 0.5 * (1 + np.cos(np.pi * s / a.steps)),
     )
     ema = [p.detach().clone() for p in model.parameters()]
-    x_all, y_all = to_model(feats, mean, std, lengths), torch.as_tensor(labels)
-    m_all = model_mask(lengths)
-    x_test = to_model(test_feats, mean, std, test_lengths)
+    x_test = to_model(test.feats, mean, std, test.lengths)
     g = torch.Generator().manual_seed(a.seed)
     bar = tqdm(range(a.steps), desc="denoiser", mininterval=5)
     for step in bar:
-        idx = torch.randint(0, len(x_all), (a.batch,), generator=g)
-        x0, mask = x_all[idx], m_all[idx]
-        y = {"action": y_all[idx], "mask": mask}
+        w = src.windows.sample(a.batch, g)
+        x0, mask = to_model(w.feats, mean, std, w.lengths), model_mask(
+            w.lengths, frames
+        )
+        y = {"action": torch.as_tensor(w.labels), "mask": mask}
         t = torch.randint(0, diffusion.num_timesteps, (a.batch,), generator=g)
         ab = abar[t].view(-1, 1, 1, 1)
         x_t = spg_core.renoise(x0, ab, torch.randn(x0.shape, generator=g))
@@ -167,15 +195,17 @@ def main(argv=None):
         opt.step()
         sched.step()
         with torch.no_grad():
-            for e, w in zip(ema, model.parameters()):
-                e.mul_(a.ema).add_(w.detach(), alpha=1 - a.ema)
+            for e, w_ in zip(ema, model.parameters()):
+                e.mul_(a.ema).add_(w_.detach(), alpha=1 - a.ema)
         if step % 100 == 0:
             bar.set_postfix(loss="%.4f" % loss.item())
     with torch.no_grad():  # sample with the averaged weights
-        for e, w in zip(ema, model.parameters()):
-            w.copy_(e)
+        for e, w_ in zip(ema, model.parameters()):
+            w_.copy_(e)
     model.eval()
-    test = heldout_loss(model, diffusion, x_test, test_labels, model_mask(test_lengths))
+    test_loss = heldout_loss(
+        model, diffusion, x_test, test.labels, model_mask(test.lengths, frames)
+    )
     minutes = (time.perf_counter() - t0) / 60
     save(
         a.out,
@@ -183,6 +213,8 @@ def main(argv=None):
         mean,
         std,
         evaluator,
+        data=src.info,
+        skeleton=skel._asdict(),
         steps=a.steps,
         batch=a.batch,
         lr=a.lr,
@@ -191,13 +223,13 @@ def main(argv=None):
         fc=a.fc,
         seed=a.seed,
         threads=a.threads,
-        heldout_loss=test,
+        heldout_loss=test_loss,
         evaluator_accuracy=eval_acc,
         minutes=minutes,
     )
     print(
         "held-out x0 MSE %.4f; %.1f min; wrote %s (%.1f MB)"
-        % (test, minutes, a.out, os.path.getsize(a.out) / 2**20)
+        % (test_loss, minutes, a.out, os.path.getsize(a.out) / 2**20)
     )
 
 

@@ -1,11 +1,14 @@
-"""spg_motion.testbed.data: shapes, determinism, the feature round trip, known encodings, contacts, realism."""
+"""spg_motion.testbed.procedural and its features: shapes, determinism, the round trip, known encodings, contacts, realism."""
 
 import time
 
 import numpy as np
 import pytest
 
-from spg_motion.testbed import data as D
+from spg_motion.testbed import features as F
+from spg_motion.testbed import procedural as D
+
+SK = D.SKELETON
 
 N_PER = 40  # clips per action in the shared sample
 
@@ -53,10 +56,10 @@ def test_shapes_and_dtypes(sample):
     joints, labels = sample
     assert joints.shape == (240, D.FRAMES, D.J, 3) and joints.dtype == np.float32
     assert labels.shape == (240,) and labels.dtype == np.int64
-    feats = D.encode(joints)
+    feats = F.encode(joints, SK)
     assert feats.shape == (240, D.FRAMES, D.N_FEATURES) and feats.dtype == np.float32
-    assert D.decode(feats).dtype == np.float32
-    assert D.contacts(joints).shape == (240, D.FRAMES, 4)
+    assert F.decode(feats, SK).dtype == np.float32
+    assert F.contacts(joints, SK).shape == (240, D.FRAMES, 4)
     j2, _ = D.generate(3, seed=0, frames=25)
     assert j2.shape == (3, 25, D.J, 3)
 
@@ -80,12 +83,12 @@ def test_labels_balanced_and_shuffled(sample):
 def test_canonical_first_frame(sample):
     joints, _ = sample
     np.testing.assert_allclose(joints[:, 0, 0, [0, 2]], 0.0, atol=1e-6)
-    np.testing.assert_allclose(D.heading(joints)[:, 0], 0.0, atol=1e-5)
+    np.testing.assert_allclose(F.heading(joints, SK)[:, 0], 0.0, atol=1e-5)
 
 
 def test_round_trip_generated(sample):
     joints, labels = sample
-    err = np.abs(D.decode(D.encode(joints)) - joints).max(axis=(1, 2, 3))
+    err = np.abs(F.decode(F.encode(joints, SK), SK) - joints).max(axis=(1, 2, 3))
     for a in range(len(D.ACTIONS)):
         assert err[labels == a].max() < 1e-4, D.ACTIONS[a]
 
@@ -94,15 +97,15 @@ def test_round_trip_hand_built_turn():
     joints, theta = rigid_clip(
         40, speed=0.05, omega=0.2
     )  # 8 rad in total: wraps past +-pi
-    assert np.abs(D.decode(D.encode(joints)) - joints).max() < 1e-4
-    np.testing.assert_allclose(np.unwrap(D.heading(joints)[0]), theta, atol=1e-5)
+    assert np.abs(F.decode(F.encode(joints, SK), SK) - joints).max() < 1e-4
+    np.testing.assert_allclose(np.unwrap(F.heading(joints, SK)[0]), theta, atol=1e-5)
 
 
 @pytest.mark.parametrize("omega", [0.0, 0.1, -0.3, 3.0])
 def test_encode_known_motion(omega):
     speed, height = 0.07, 0.95
     joints, _ = rigid_clip(12, speed=speed, omega=omega, height=height)
-    f = D.encode(joints)[0]
+    f = F.encode(joints, SK)[0]
     # 3.0 rad/frame stays 3.0 after wrapping to (-pi, pi]
     np.testing.assert_allclose(f[:, 0], omega, atol=1e-5)
     np.testing.assert_allclose(f[:, 1], 0.0, atol=1e-5)
@@ -126,7 +129,9 @@ def test_encode_wraps_angular_velocity():
     joints, _ = rigid_clip(
         5, speed=0.0, omega=-3.5
     )  # -3.5 rad/frame == +2.78 rad/frame
-    np.testing.assert_allclose(D.encode(joints)[0, :, 0], 2 * np.pi - 3.5, atol=1e-5)
+    np.testing.assert_allclose(
+        F.encode(joints, SK)[0, :, 0], 2 * np.pi - 3.5, atol=1e-5
+    )
 
 
 def test_contacts_planted_swinging_airborne():
@@ -134,17 +139,17 @@ def test_contacts_planted_swinging_airborne():
     joints = np.broadcast_to(rest_pose() + [0.0, 0.94, 0.0], (1, t, D.J, 3)).copy()
     for k in D.FEET[2:]:  # the right foot slides at 1 m/s
         joints[0, :, k, 2] += 0.05 * np.arange(t)
-    c = D.contacts(joints)[0]
+    c = F.contacts(joints, SK)[0]
     assert joints[0, :, D.FEET, 1].min() > -1e-6  # the toes touch y = 0
     np.testing.assert_array_equal(c[:, :2], 1.0)  # left ankle and toe planted
     np.testing.assert_array_equal(c[:, 2:], 0.0)  # right foot sliding on the ground
     joints[0, :, list(D.FEET[:2]), 1] += 0.3  # left foot in the air, still
-    np.testing.assert_array_equal(D.contacts(joints)[0, :, :2], 0.0)
+    np.testing.assert_array_equal(F.contacts(joints, SK)[0, :, :2], 0.0)
 
 
 def test_real_contacts_exist_in_stance(sample):
     joints, labels = sample
-    c = D.contacts(joints)
+    c = F.contacts(joints, SK)
     for a, name in enumerate(D.ACTIONS):
         frac = c[labels == a][..., [1, 3]].max(axis=-1).mean()  # either toe planted
         assert frac > (0.9 if name in ("walk", "wave", "turn", "kick") else 0.3), (
@@ -174,7 +179,7 @@ def test_pelvis_speeds_plausible(sample):
 
 def test_turn_turns_and_walk_goes_straight(sample):
     joints, labels = sample
-    total = np.abs(np.unwrap(D.heading(joints), axis=1)[:, -1])
+    total = np.abs(np.unwrap(F.heading(joints, SK), axis=1)[:, -1])
     assert total[labels == 4].min() > 1.0  # turn: more than ~57 degrees in 3 s
     assert np.median(total[labels == 0]) < 1.0
 
@@ -191,15 +196,15 @@ def test_feet_on_and_above_ground(sample):
 
 
 def test_low_foot_skating(sample):
-    """Skating ratio (see data.skating): ankle or toe below 5 cm in two frames, moving > 0.2 m/s."""
+    """Skating ratio (features.skating): ankle or toe below 5 cm (the ground is at 0) in two frames, moving > 0.2 m/s."""
     joints, labels = sample
-    ratio = D.skating(joints)
+    ratio = F.skating(joints, SK)
     for a, name in enumerate(D.ACTIONS):
         assert ratio[labels == a].mean() < 0.06, (name, ratio[labels == a].mean())
     assert ratio.mean() < 0.03
     slid = joints.copy()  # the metric does see skating: drag everything 1 m/s forward
     slid[..., 2] += 0.05 * np.arange(D.FRAMES)[None, :, None]
-    assert D.skating(slid)[np.isin(labels, [3, 5])].mean() > 0.5
+    assert F.skating(slid, SK)[np.isin(labels, [3, 5])].mean() > 0.5
 
 
 def test_bone_lengths_constant(sample):
@@ -236,15 +241,15 @@ def test_generation_speed():
 
 
 def test_stats():
-    feats = D.encode(D.generate(60, seed=5)[0])
-    mean, std = D.stats(feats)
+    feats = F.encode(D.generate(60, seed=5)[0], SK)
+    mean, std = F.stats(feats)
     assert mean.shape == std.shape == (D.N_FEATURES,) and std.dtype == np.float32
     assert std.min() > 0
     z = (feats - mean) / std
     np.testing.assert_allclose(z.reshape(-1, D.N_FEATURES).mean(axis=0), 0.0, atol=1e-3)
     const = feats.copy()
     const[..., 5] = 0.3
-    assert D.stats(const)[1][5] >= 1e-2 * std.mean() * 0.99
+    assert F.stats(const)[1][5] >= 1e-2 * std.mean() * 0.99
 
 
 def test_dataset_splits_have_variable_lengths_and_zero_padding():
@@ -254,12 +259,14 @@ def test_dataset_splits_have_variable_lengths_and_zero_padding():
     joints, want = D.generate(1200, seed=1)
     np.testing.assert_array_equal(labels, want)
     np.testing.assert_array_equal(lengths, D.clip_lengths(1200, 1))
-    real = D.frame_mask(lengths)
+    real = F.frame_mask(lengths, D.FRAMES)
     assert not feats[~real].any()  # padding frames are zero
     for i in (0, 1, 2):  # each clip is encoded on its own frames: its last real frame
         n = lengths[i]  # repeats the velocities before it, not the uncut clip's
-        np.testing.assert_array_equal(feats[i, :n], D.encode(joints[i : i + 1, :n])[0])
-        err = np.abs(D.decode(feats[i : i + 1])[0, :n] - joints[i, :n]).max()
+        np.testing.assert_array_equal(
+            feats[i, :n], F.encode(joints[i : i + 1, :n], SK)[0]
+        )
+        err = np.abs(F.decode(feats[i : i + 1], SK)[0, :n] - joints[i, :n]).max()
         assert err < 1e-5
     val = D.dataset("val")
     assert val[0].shape == feats.shape and not np.array_equal(val[0], feats)
@@ -268,36 +275,36 @@ def test_dataset_splits_have_variable_lengths_and_zero_padding():
 
 def test_stats_use_real_frames_only():
     feats, _, lengths = D.dataset("val")
-    mean, std = D.stats(feats, lengths)
-    real = feats[D.frame_mask(lengths)]
+    mean, std = F.stats(feats, lengths)
+    real = feats[F.frame_mask(lengths, D.FRAMES)]
     np.testing.assert_allclose(mean, real.mean(0), rtol=1e-4, atol=1e-5)
-    assert not np.allclose(mean, D.stats(feats)[0], atol=1e-3)  # padding would bias it
+    assert not np.allclose(mean, F.stats(feats)[0], atol=1e-3)  # padding would bias it
 
 
 def test_skating_counts_real_frame_steps_only():
     joints = np.zeros((2, 10, D.J, 3))
     joints[:, 6:, :, 2] = 0.05 * np.arange(4)[None, :, None]  # slides from frame 6 on
-    assert D.skating(joints, [6, 10]).tolist() == pytest.approx([0.0, 3 / 9])
+    assert F.skating(joints, SK, [6, 10]).tolist() == pytest.approx([0.0, 3 / 9])
     with pytest.raises(ValueError, match="lengths"):
-        D.skating(joints, [1, 10])
+        F.skating(joints, SK, [1, 10])
 
 
 def test_errors():
     with pytest.raises(ValueError, match="split"):
         D.dataset("validation")
     with pytest.raises(ValueError, match="lengths"):
-        D.frame_mask([0, 3], 5)
+        F.frame_mask([0, 3], 5)
     with pytest.raises(ValueError, match="lengths"):
-        D.frame_mask([6], 5)
+        F.frame_mask([6], 5)
     with pytest.raises(ValueError, match="n"):
         D.generate(0, seed=0)
     with pytest.raises(ValueError, match="frames"):
         D.generate(2, seed=0, frames=1)
     with pytest.raises(ValueError, match="joints"):
-        D.encode(np.zeros((2, 10, 17, 3)))
+        F.encode(np.zeros((2, 10, 17, 3)), SK)
     with pytest.raises(ValueError, match="joints"):
-        D.contacts(np.zeros((10, D.J, 3)))
+        F.contacts(np.zeros((10, D.J, 3)), SK)
     with pytest.raises(ValueError, match="feats"):
-        D.decode(np.zeros((2, 10, D.N_FEATURES - 1)))
+        F.decode(np.zeros((2, 10, D.N_FEATURES - 1)), SK)
     with pytest.raises(ValueError, match="feats"):
-        D.stats(np.zeros((10, D.N_FEATURES)))
+        F.stats(np.zeros((10, D.N_FEATURES)))
