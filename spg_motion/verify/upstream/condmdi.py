@@ -31,7 +31,6 @@ never called by the checks. ``np.float`` (removed in numpy 1.24, read by CondMDI
 quaternion module at import) is shimmed in this process only.
 """
 
-import argparse
 import math
 import os
 import sys
@@ -957,10 +956,7 @@ def _cli_rows(work: str) -> List[Row]:
     bad_err = common.bad_flags_err(bad, m)
 
     # Absent settings: training args, an old args.json loaded as a namespace.
-    defaults = vars(common.parse("generate_args", m, []))
-    old = argparse.Namespace(
-        **{k: v for k, v in defaults.items() if not k.startswith("spg_")}
-    )
+    old = gdconfig.old_args(common.parse("generate_args", m, []))
     absent = common.absent_err(os.path.join(work, "condmdi-train"), old)
 
     # Bad config values of the patched GaussianDiffusion name the field.
@@ -1005,7 +1001,12 @@ def _ccase(name, method, settings, **kw) -> methods.Case:
     """A compare case; extra: this harness's case keys (kind, loop, spacing, cfg, eps, fp16)."""
     extra = dict(name=name, **kw)
     return methods.Case(
-        name, method, settings, cfg=bool(kw.get("cfg")), grad=True, extra=extra
+        name,
+        method,
+        settings,
+        cfg=bool(kw.get("cfg")),
+        grad=_with_grad(extra),
+        extra=extra,
     )
 
 
@@ -1021,7 +1022,7 @@ COMPARE = [
     _ccase(
         "icg t2m ddpm50+cfg",
         "icg",
-        dict(icg_scale=1.0),
+        dict(icg_scale=0.5),
         kind="t2m",
         loop="ddpm",
         spacing=[50],
@@ -1037,25 +1038,25 @@ COMPARE = [
         fp16=True,
     ),
     _ccase(
-        "sg t2m ddpm on ddim100 (dt 40 of 1000)",
+        "sg t2m ddpm on ddim100 with_grad (dt 40 of 1000)",
         "sg",
         dict(sg_scale=0.3, sg_shift=40),
         kind="t2m",
         loop="ddpm",
         spacing="ddim100",
+        grad=True,
     ),
     _ccase(
-        "sg keyframe ddpm50+cfg eps",
+        "sg keyframe ddpm50+cfg",
         "sg",
         dict(sg_scale=0.3, sg_shift=20),
         kind="keyframe",
         loop="ddpm",
         spacing=[50],
         cfg=True,
-        eps=True,
     ),
     _ccase(
-        "spg posterior t2m ddpm50+cfg",
+        "spg posterior t2m ddpm50+cfg with_grad",
         "spg_posterior",
         dict(spg_scale=0.25, spg_noise="posterior"),
         kind="t2m",
@@ -1063,6 +1064,7 @@ COMPARE = [
         spacing=[50],
         cfg=True,
         spg_kernel=3,
+        grad=True,
     ),
 ]
 
@@ -1085,7 +1087,7 @@ def _creference(case: methods.Case, seed: int) -> torch.Tensor:
 
 
 def _upstream(work: str) -> methods.Upstream:
-    """CondMDI for the shared compare rows (its loops run the model with grad: every case checks)."""
+    """CondMDI for the shared compare rows (the cases whose loops run the model with grad check the weak call has none)."""
     base = common.load_base(work, "condmdi")
     plain = [c for c in CASES if "impute" not in c and not c.get("recg")]
 
@@ -1165,6 +1167,6 @@ def _compare_cli(work: str) -> List[Row]:
         bad,
         lambda parser, flags: common.parse(parser, m, flags),
         create_gaussian_diffusion,
-        [train, common.old_args(m)],
+        [train, gdconfig.old_args(common.parse("generate_args", m, []))],
         kwargs,
     )

@@ -141,6 +141,17 @@ def write_model_dirs(work: str, prefix: str, models: Dict[str, Dict[str, Any]]):
     return paths
 
 
+METHOD_PREFIXES = ("spg_", "icg_", "sg_")
+
+
+def old_args(defaults: argparse.Namespace) -> argparse.Namespace:
+    """An old run's args: the parser's defaults without any spg_/icg_/sg_ setting."""
+    keep = {
+        k: v for k, v in vars(defaults).items() if not k.startswith(METHOD_PREFIXES)
+    }
+    return argparse.Namespace(**keep)
+
+
 def schedule_err(create, parse, paths, mine, mean_type: Optional[str] = None) -> int:
     """create_gaussian_diffusion's schedules (paths: {'full': 1000 steps, 'ddim': --use_ddim}) == the
     checks' (mine(spacing)) == use_timesteps; mean_type: the model_mean_type name they must have.

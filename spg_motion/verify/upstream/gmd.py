@@ -786,10 +786,7 @@ def _cli_rows(work: str) -> List[Row]:
     bad_err = common.bad_flags_err(bad, m)
 
     # Absent settings: training args, an old args.json loaded as a namespace.
-    defaults = vars(_parse("generate_args", m, []))
-    old = argparse.Namespace(
-        **{k: v for k, v in defaults.items() if not k.startswith("spg_")}
-    )
+    old = gdconfig.old_args(_parse("generate_args", m, []))
     absent = common.absent_err(os.path.join(work, "gmd-train"), old)
 
     # Bad config values of the patched GaussianDiffusion name the field.
@@ -1324,7 +1321,7 @@ def _compare_cli(work: str) -> List[Row]:
         bad,
         lambda parser, flags: _parse(parser, m, flags),
         create_gaussian_diffusion,
-        [train, common.old_args(m)],
+        [train, gdconfig.old_args(_parse("generate_args", m, []))],
         kwargs,
     )
 

@@ -969,7 +969,7 @@ def _creference(case: methods.Case, seed: int) -> torch.Tensor:
     from spg_motion.verify.mocks import make_mask_btc
 
     c = case.extra
-    model64 = _model64(_model(c["eff"]))
+    model64 = _model64(_trainer(c).encoder)  # as the loops build it (DDPMTrainer)
     kwargs64 = _kwargs(model64, c, torch.float64)
 
     def independent(kw):  # MotionTransformer's text features, xf_proj then xf_out

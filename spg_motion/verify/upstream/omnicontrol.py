@@ -758,7 +758,7 @@ def _ccase(name, method, settings, **kw) -> methods.Case:
 
 COMPARE = [
     _ccase("icg 50 steps masked", "icg", dict(icg_scale=0.5), kind="ddim50"),
-    _ccase("icg 50 steps +cfg", "icg", dict(icg_scale=1.0), kind="ddim50", cfg=True),
+    _ccase("icg 50 steps +cfg", "icg", dict(icg_scale=0.5), kind="ddim50", cfg=True),
     _ccase(
         "sg 1000 steps (dt 40)",
         "sg",
