@@ -86,6 +86,11 @@ F64_TOL = 1e-9
 # per element says little (up to 0.2 after 1000 steps). Measured up to 2.3e-6; the float64
 # rows show that nothing but float32 rounding is left.
 LOOP_TOL = 1e-5
+# The compare rows' float32 loops against the float64 reference, element by element: eps
+# prediction and SAG's noise (it divides by sqrt(1 - abar), 0.045 at the last of 50 linear
+# steps) amplify float32 rounding (torch 1.7.1: 1.0e-2 with SAG's noise, 8e-4 with SG); the
+# float64 runs of the same loops check the methods to 1e-9. The amplified tolerance of MDM's.
+COMPARE_F32_TOL = 3e-2
 
 # loop: 'generate' (DDPMTrainer.generate -> p_sample_loop) or 'ddim' (ddim_sample_loop);
 # eff: MotionDiffuse's default linear attention (no_eff=False); column: length [B, 1].
@@ -955,9 +960,7 @@ def _csample(trainer, case: methods.Case, seed: int):
     model = trainer.encoder
     if _F64[0]:
         model64 = _model64(model)
-        out = _float64_run(
-            trainer, model64, _kwargs(model64, c, torch.float64), c, seed
-        )
+        out = _float64_run(trainer, model64, _kwargs(model, c, torch.float64), c, seed)
         return out, _steps(model64)
     _reset_log(model)
     return _sample(trainer, c, seed), _steps(model)
@@ -969,8 +972,9 @@ def _creference(case: methods.Case, seed: int) -> torch.Tensor:
     from spg_motion.verify.mocks import make_mask_btc
 
     c = case.extra
-    model64 = _model64(_trainer(c).encoder)  # as the loops build it (DDPMTrainer)
-    kwargs64 = _kwargs(model64, c, torch.float64)
+    model = _trainer(c).encoder  # as the loops build it (DDPMTrainer)
+    model64 = _model64(model)
+    kwargs64 = _kwargs(model, c, torch.float64)  # the clip path is float32: widened
 
     def independent(kw):  # MotionTransformer's text features, xf_proj then xf_out
         return dict(
@@ -1019,7 +1023,7 @@ def _upstream(work: str) -> methods.Upstream:
         float64=_float64,
         calls_per_step=lambda case: 1,
         steps=steps,
-        f32_tol=LOOP_TOL * 10,
+        f32_tol=COMPARE_F32_TOL,
         off_runs=off_runs,
         base_off={c["name"]: base[c["name"]]["off"] for c in CASES},
         cli=lambda: _compare_cli_row(),
