@@ -298,9 +298,14 @@ def test_upstream_priormdm_covers_the_required_checks(verified):
             "absent SPG args",
             "bad spg_* kwargs",
             "output/log names carry the settings",
+            "compare: the tree imports its spg_compare.py",
+            "compare: every method off: loops bit-identical to unpatched",
+            "compare: ICG (float64 run) vs reference",
+            "compare: SG (float64 run) vs reference",
+            "compare: SPG with SAG's deterministic noise (float64 run) vs reference",
         ],
     )
-    assert len(verified[0]) == 22
+    assert len(verified[0]) == 40  # 22 SPG rows + 18 compare rows
 
 
 @needs_checkout
