@@ -476,28 +476,6 @@ def _legacy(case: methods.Case) -> Dict[str, Any]:
     )
 
 
-def _flags(settings: Dict[str, Any]) -> List[str]:
-    """The CLI flags of compare settings (SPG's kernel is the preset's 5)."""
-    out = []
-    if settings.get("icg_scale"):
-        out += ["--icg_scale", repr(settings["icg_scale"])]
-    if settings.get("sg_scale"):
-        out += [
-            "--sg_scale",
-            repr(settings["sg_scale"]),
-            "--sg_shift",
-            str(settings["sg_shift"]),
-        ]
-    if settings.get("spg_scale"):
-        out += [
-            "--spg_scale",
-            repr(settings["spg_scale"]),
-            "--spg_noise",
-            settings["spg_noise"],
-        ]
-    return out
-
-
 def _cdiffusion(case: methods.Case, settings, model_path: str):
     """The case's diffusion in the compare tree: MDM's CLI (kind 'args') or its SpacedDiffusion with kwargs."""
     from diffusion import gaussian_diffusion as gd
@@ -506,7 +484,7 @@ def _cdiffusion(case: methods.Case, settings, model_path: str):
 
     c = _legacy(case)
     if c["kind"] == "args":
-        flags = _flags(settings or {})
+        flags = methods.flags(settings or {})  # SPG's kernel: the preset's 5
         return create_gaussian_diffusion(_parse("generate_args", model_path, flags))
     kw = {k: v for k, v in (settings or {}).items() if v is not None}
     return SpacedDiffusion(

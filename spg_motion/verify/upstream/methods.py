@@ -78,6 +78,28 @@ class Upstream(NamedTuple):
     seed: Callable[[int], int] = lambda i: 2000 + i
 
 
+def flags(settings: Dict[str, Any]) -> List[str]:
+    """The patched CLI's flags for compare settings (OFF's keys; SPG only with its scale and noise)."""
+    out = []
+    if settings.get("icg_scale"):
+        out += ["--icg_scale", repr(settings["icg_scale"])]
+    if settings.get("sg_scale"):
+        out += [
+            "--sg_scale",
+            repr(settings["sg_scale"]),
+            "--sg_shift",
+            str(settings["sg_shift"]),
+        ]
+    if settings.get("spg_scale"):
+        out += [
+            "--spg_scale",
+            repr(settings["spg_scale"]),
+            "--spg_noise",
+            settings["spg_noise"],
+        ]
+    return out
+
+
 def vendored_row(tree: str, core_dir: str = "") -> Row:
     """The tree's spg_compare.py is the project's compare.py, and the one imported."""
     import spg_compare

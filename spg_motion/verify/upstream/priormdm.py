@@ -978,27 +978,6 @@ def _cmodel(c: Dict[str, Any]):
     return (ClassifierFreeSampleModel(mock) if c.get("cfg") else mock), mock
 
 
-def _cflags(settings) -> List[str]:
-    out = []
-    if settings.get("icg_scale"):
-        out += ["--icg_scale", repr(settings["icg_scale"])]
-    if settings.get("sg_scale"):
-        out += [
-            "--sg_scale",
-            repr(settings["sg_scale"]),
-            "--sg_shift",
-            str(settings["sg_shift"]),
-        ]
-    if settings.get("spg_scale"):
-        out += [
-            "--spg_scale",
-            repr(settings["spg_scale"]),
-            "--spg_noise",
-            settings["spg_noise"],
-        ]
-    return out
-
-
 def _csample(d, case: methods.Case, seed: int):
     """One plain PriorMDM loop of a compare case: (sample, [(original timestep, grad enabled)])."""
     c = case.extra
@@ -1053,7 +1032,7 @@ def _upstream(work: str, models: Dict[str, str]) -> methods.Upstream:
         return out
 
     def diffusion(case, settings):
-        return _diffusion(case.extra, models, _cflags(settings or {}))[0]
+        return _diffusion(case.extra, models, methods.flags(settings or {}))[0]
 
     return methods.Upstream(
         name="priormdm",
