@@ -54,10 +54,22 @@ __all__ = [
 
 Tensor = torch.Tensor
 
-# The paper's Table 7 settings of the comparison methods, where the sources here have them
-# (MDM action-to-motion). shift is SG's delta t in 1000-step units.
+# The paper's Table 7 (supplementary 7.1) settings of the comparison methods, by the name of the
+# model and dataset as spg_core.PRESETS names SPG's; "-cfg" is the "CFG + X" column where it differs.
+# shift is SG's delta t in 1000-step units. An unconstrained model has no ICG (no condition).
 PRESETS = {
+    "mdm-humanml3d": {"icg_scale": 1.5, "sg_scale": 0.7, "sg_shift": 20},
+    "mdm-humanml3d-cfg": {"icg_scale": 1.0, "sg_scale": 1.0, "sg_shift": 20},
+    "mdm-kit": {"icg_scale": 1.2, "sg_scale": 0.5, "sg_shift": 20},
+    "mdm-kit-cfg": {"icg_scale": 0.5, "sg_scale": 0.1, "sg_shift": 40},
     "mdm-a2m": {"icg_scale": 0.5, "sg_scale": 0.3, "sg_shift": 40},
+    "mdm-unconstrained": {"sg_scale": 0.7, "sg_shift": 20},
+    "motionclr": {"icg_scale": 0.3, "sg_scale": 0.1, "sg_shift": 40},
+    "motionclr-cfg": {"icg_scale": 0.3, "sg_scale": 0.1, "sg_shift": 40},
+    "gmd": {"icg_scale": 0.5, "sg_scale": 0.5, "sg_shift": 40},
+    "gmd-cfg": {"icg_scale": 0.5, "sg_scale": 0.75, "sg_shift": 40},
+    "omnicontrol-spatial": {"icg_scale": 0.5, "sg_scale": 0.3, "sg_shift": 20},
+    "omnicontrol-spatial-prompt": {"icg_scale": 0.7, "sg_scale": 1.0, "sg_shift": 20},
 }
 
 
@@ -201,6 +213,11 @@ def resolve(
             if preset not in PRESETS:
                 raise ValueError(
                     "preset must be one of %s, got %r" % (sorted(PRESETS), preset)
+                )
+            if keys[0] not in PRESETS[preset]:
+                raise ValueError(
+                    "preset %r has no %s (the paper's Table 7 gives none)"
+                    % (preset, keys[0][:-6].upper())
                 )
             out.update({k: PRESETS[preset][k] for k in keys})
     for k, v in (

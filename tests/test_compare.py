@@ -147,3 +147,40 @@ def test_only_one_weak_model_guidance_at_a_time():
             [("--spg_scale", 0.3), ("--icg_scale", 0.5), ("--sg_scale", 0)]
         )
     assert "--spg_scale and --icg_scale" in str(e.value)
+
+
+# The paper's Table 7 (supplementary, "Parameters"), transcribed here independently of compare.py:
+# (ICG s, SG s, SG delta t) per model and dataset; "-cfg" = the CFG + X column.
+TABLE7 = {
+    "mdm-humanml3d": (1.5, 0.7, 20),
+    "mdm-humanml3d-cfg": (1.0, 1.0, 20),
+    "mdm-kit": (1.2, 0.5, 20),
+    "mdm-kit-cfg": (0.5, 0.1, 40),
+    "motionclr": (0.3, 0.1, 40),
+    "motionclr-cfg": (0.3, 0.1, 40),
+    "gmd": (0.5, 0.5, 40),
+    "gmd-cfg": (0.5, 0.75, 40),
+    "omnicontrol-spatial": (0.5, 0.3, 20),
+    "omnicontrol-spatial-prompt": (0.7, 1.0, 20),
+    "mdm-a2m": (0.5, 0.3, 40),
+    "mdm-unconstrained": (None, 0.7, 20),
+}
+
+
+def test_presets_are_table_7():
+    assert sorted(compare.PRESETS) == sorted(TABLE7)
+    for name, (icg, sg, shift) in TABLE7.items():
+        assert compare.resolve(sg_preset=name) == (0.0, sg, shift)
+        if icg is None:
+            with pytest.raises(ValueError, match="'%s' has no ICG" % name):
+                compare.resolve(icg_preset=name)
+        else:
+            assert compare.resolve(icg_preset=name) == (icg, 0.0, None)
+    # every SPG preset's model has ICG/SG presets of the same name
+    assert set(spg_core.PRESETS) <= set(compare.PRESETS)
+
+
+def test_presets_explicit_values_win_and_unknown_names_are_errors():
+    assert compare.resolve("mdm-kit", "mdm-kit", 0.25, None, 7) == (0.25, 0.5, 7)
+    with pytest.raises(ValueError, match="preset must be one of .*'nope'"):
+        compare.resolve(sg_preset="nope")

@@ -939,6 +939,8 @@ def _compare_flags_row(tree: str) -> Row:
             ["--spg_preset", "motionclr-cfg", "--spg_noise", "posterior"],
             dict(spg_noise="posterior"),
         ),
+        (["--no_cfg"], dict(no_cfg=True, cond_mask_prob=0.0)),
+        ([], dict(no_cfg=False)),
     )
     bad = (
         (
@@ -971,12 +973,35 @@ def _compare_flags_row(tree: str) -> Row:
             except SystemExit as e:
                 code = e.code
             failures += int(code != 2 or not all(n in err.getvalue() for n in names))
+    failures += _no_cfg_kept()
     return Row(
         "compare: flags (generate, evaluate options) reach opt; bad ones, two at once: errors naming them",
-        2 * (len(good) + len(bad)),
+        2 * (len(good) + len(bad)) + 2,
         failures,
         0.0,
     )
+
+
+def _no_cfg_kept() -> int:
+    """Failures of --no_cfg surviving get_opt (an opt.txt with cond_mask_prob 0.1), and of its absence
+    leaving the opt.txt's value: the model is built without / with CFG."""
+    import tempfile
+
+    from options.evaluate_options import TestOptions
+    from options.get_opt import get_opt
+
+    failures = 0
+    with tempfile.TemporaryDirectory() as d:
+        path = os.path.join(d, "opt.txt")
+        with open(path, "w") as f:
+            f.write("dataset_name: t2m\ncond_mask_prob: 0.1\n")
+        for argv, want in ((["--no_cfg"], 0.0), ([], 0.1)):
+            o = TestOptions()
+            o.opt = o.parser.parse_args(argv)
+            o.resolve_spg()
+            get_opt(o.opt, path)
+            failures += int(getattr(o.opt, "cond_mask_prob", None) != want)
+    return failures
 
 
 def _test_options(parser: str, flags):
