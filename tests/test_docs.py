@@ -186,7 +186,8 @@ def test_the_checker_catches_bad_commands():
         ["--spg_traj_kernel", "2"],
         ["--icg_scale", "0.5", "--spg_preset", "gmd"],
         ["--sg_scale", "0.3"],
-        ["--sg_preset", "mdm-humanml3d"],
+        ["--sg_preset", "mdm-humanml"],
+        ["--icg_preset", "mdm-unconstrained"],  # Table 7 has no ICG for it
         ["--spg_noise", "sag"],
     ]
     for args in bad:

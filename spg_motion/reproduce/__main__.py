@@ -1,19 +1,26 @@
-"""``python -m spg_motion.reproduce list | run TABLE --upstream DIR``: the paper's comparison tables, one command per table.
+"""``python -m spg_motion.reproduce list | run TABLE --upstream DIR | miniature DIR --upstream NAME``: the paper's tables, one command each.
 
 ``list`` names the tables (``spg_motion.reproduce.tables``). ``run`` runs the upstream's own
-evaluation script once per row (X, ICG, SG, SPG, CFG, CFG + ICG, CFG + SG, CFG + SPG) in the
-checkout DIR, which needs the SPG and the comparison patch (``spg-patch apply NAME DIR
---compare``), the upstream's data and weights and its GPU. After each row it finds the output
-the script wrote (a new or grown file; for a log the script appends to, only what the run added),
-parses it in the upstream's own format (``spg_motion.reproduce.logs``) and at the end writes a
-markdown table with the paper's numbers beside the measured ones. ``--dry-run`` prints the
-commands, one per row, and runs nothing: it needs no weights, GPU or model path (the
-upstream's default paths are shown).
+evaluation script once per row (X, ICG, SG, SPG, CFG, CFG + ICG, CFG + SG, CFG + SPG; several
+times where the script makes one repetition per run) in the checkout DIR, which needs the SPG and
+the comparison patch (``spg-patch apply NAME DIR --compare``), the upstream's data and weights.
+It first checks that every file the script reads is there (an error names the path and the
+upstream's flag for it). After each row it finds the output the script wrote (a new or grown
+file; for a log the script appends to, only what the run added), parses it in the upstream's own
+format (``spg_motion.reproduce.logs``) and records it in ``<model folder>/spg_reproduce/TABLE.json``
+at once: a row that fails leaves the finished rows on disk, the table names it as missing and
+why, and a re-run skips the rows already complete (``--force`` runs them again). The markdown
+table puts the paper's numbers (``spg_motion.reproduce.paper``) and the difference beside the
+measured ones. ``--check`` runs every row in the script's cheapest mode (a pipeline check before
+committing GPU hours); ``--dry-run`` prints the commands and runs nothing. ``miniature`` writes a
+tiny stand-in of an upstream's inputs into a patched checkout, to run ``run`` end to end on a CPU
+(``spg_motion.reproduce.miniature``).
 """
 
 import argparse
 import glob
 import json
+import math
 import os
 import shlex
 import subprocess
@@ -22,7 +29,21 @@ import time
 from typing import Dict, List, Optional, Tuple
 
 from spg_motion.reproduce import logs
-from spg_motion.reproduce.tables import PAPER, ROW_NAMES, ROWS, TABLES, Table, command
+from spg_motion.reproduce.tables import (
+    PAPER,
+    ROW_NAMES,
+    ROWS,
+    TABLES,
+    Table,
+    command,
+    runs,
+)
+
+MINIATURE = "SPG_MINIATURE.json"  # written by ``miniature`` at the top of the checkout
+NOTICE = (
+    "MINIATURE RUN: random weights and a few dozen stand-in motions; these numbers mean nothing. "
+    "It shows that every row runs end to end through the upstream's own scripts and parsers."
+)
 
 
 def parser() -> argparse.ArgumentParser:
@@ -50,16 +71,36 @@ def parser() -> argparse.ArgumentParser:
     r.add_argument(
         "--out",
         default=None,
-        help="the markdown table (default: in the model's directory)",
+        help="the markdown table (default: in the model's folder, spg_reproduce/TABLE.md)",
+    )
+    r.add_argument(
+        "--check",
+        action="store_true",
+        help="the pipeline check: every row once, in the script's cheapest mode",
+    )
+    r.add_argument(
+        "--force", action="store_true", help="run the rows already complete again"
     )
     r.add_argument(
         "--dry-run", action="store_true", help="print the commands, run nothing"
+    )
+    m = sub.add_parser(
+        "miniature", help="write a tiny stand-in of an upstream's inputs into DIR"
+    )
+    m.add_argument(
+        "dir", metavar="DIR", help="a patched checkout (a copy: it is written into)"
+    )
+    m.add_argument("--upstream", required=True, help="the upstream's name (mdm)")
+    m.add_argument(
+        "--python",
+        default=sys.executable,
+        help="the upstream environment's interpreter (it builds the networks)",
     )
     return p
 
 
 def _rows(table: Table, rows: Optional[str]) -> List[str]:
-    """The rows asked for (all that apply by default); ValueError naming a row that does not exist."""
+    """The rows asked for (all by default); ValueError naming a row that does not exist."""
     if rows is None:
         return list(ROWS)
     out = [r.strip() for r in rows.split(",") if r.strip()]
@@ -70,38 +111,51 @@ def _rows(table: Table, rows: Optional[str]) -> List[str]:
 
 
 def plan(
-    table: Table, rows: List[str], model: Optional[str], python: str
-) -> List[Tuple[str, Optional[List[str]], str]]:
-    """(row, argv or None, why not) for each row."""
+    table: Table,
+    rows: List[str],
+    model: Optional[str],
+    python: str,
+    check: bool = False,
+) -> List[Tuple[str, Optional[List[List[str]]], str]]:
+    """(row, [argv of each run] or None, why not) for each row."""
     out = []
     for row in rows:
-        flags = table.rows.get(row)
-        if flags is None:
+        if table.rows.get(row) is None:
             out.append((row, None, table.na.get(row, "not applicable")))
             continue
-        argv = command(table, row, model)
-        out.append((row, [python] + argv[1:] if argv[0] == "python" else argv, ""))
+        argv = command(table, row, model, check)
+        argv = [python] + argv[1:] if argv[0] == "python" else argv
+        out.append((row, [argv + extra for extra in runs(table, check)], ""))
     return out
 
 
-def _snapshot(folder: str, pattern: str) -> Dict[str, int]:
-    """{path: size} of the outputs matching pattern in folder."""
-    return {p: os.path.getsize(p) for p in glob.glob(os.path.join(folder, pattern))}
+def _snapshot(folder: str, pattern: str) -> Dict[str, Tuple[int, int]]:
+    """{path: (size, mtime in ns)} of the outputs matching pattern in folder."""
+    out = {}
+    for p in glob.glob(os.path.join(folder, pattern)):
+        st = os.stat(p)
+        out[p] = (st.st_size, st.st_mtime_ns)
+    return out
 
 
-def _new_output(before: Dict[str, int], after: Dict[str, int]) -> Tuple[str, int]:
-    """(the output a run wrote, the offset where its part starts): a new file, else the one that grew."""
-    new = [p for p in after if p not in before]
-    grown = [p for p in after if p in before and after[p] != before[p]]
-    if len(new) == 1:
-        return new[0], 0
-    if not new and len(grown) == 1:
-        return grown[0], before[grown[0]]
-    raise ValueError("cannot tell the run's output: new %s, changed %s" % (new, grown))
+def _new_output(
+    before: Dict[str, Tuple[int, int]], after: Dict[str, Tuple[int, int]], append: bool
+) -> Tuple[str, int]:
+    """(the output a run wrote, the offset where its part starts): the one new or rewritten file
+    (from its old end, for a script that appends to one log)."""
+    changed = [p for p in after if before.get(p) != after[p]]
+    if len(changed) != 1:
+        raise ValueError(
+            "cannot tell the run's output among the changed files %s" % sorted(changed)
+        )
+    p = changed[0]
+    return p, (before[p][0] if append and p in before else 0)
 
 
-def read_result(table: Table, path: str, offset: int = 0) -> Dict[str, logs.Value]:
-    """The metrics of one row's output file (from offset: what an appending run added)."""
+def read_output(
+    table: Table, path: str, offset: int = 0
+) -> Dict[str, Dict[str, logs.Value]]:
+    """{loader: {metric: (mean, ci)}} of one run's output file (from offset: what an appending run added)."""
     with open(path) as f:
         f.seek(offset)
         text = f.read()
@@ -110,52 +164,104 @@ def read_result(table: Table, path: str, offset: int = 0) -> Dict[str, logs.Valu
         table.parse == "summary" and not parsed
     ):  # a single replication: no Summary blocks
         parsed = logs.replications(text)
-    return logs.pick(parsed, table.loader)
+    return parsed
+
+
+def read_result(table: Table, path: str, offset: int = 0) -> Dict[str, logs.Value]:
+    """The generated motions' metrics of one run's output file."""
+    return logs.pick(read_output(table, path, offset), table.loader)
+
+
+def combine(values: List[Dict[str, logs.Value]]) -> Dict[str, logs.Value]:
+    """One run's metrics, or the mean over several runs with 1.96 std / sqrt(n) (the upstreams' get_metric_statistics)."""
+    if len(values) == 1:
+        return dict(values[0])
+    keys = [k for k in values[0] if all(k in v for v in values)]
+    return {k: logs.mean_ci([v[k][0] for v in values]) for k in keys}
+
+
+def which(table: Table) -> str:
+    """'the paper's Table 2'."""
+    return "the paper's %s" % table.paper
 
 
 def _cell(v: Optional[logs.Value]) -> str:
     if v is None:
         return "—"
     mean, ci = v
+    if mean is None or (isinstance(mean, float) and math.isnan(mean)):
+        return "nan"
     return "%.4f" % mean + ("" if ci is None else " ± %.4f" % ci)
 
 
-def which(table: Table) -> str:
-    """'the paper's Table 2', or that it is not known here."""
-    if table.paper:
-        return "the paper's %s" % table.paper
-    return "which table of the paper: not established here"
-
-
-def markdown(table: Table, results: Dict[str, Dict[str, logs.Value]]) -> str:
-    """The table: one line per row, measured (mean ± the script's 95% interval) and the paper's."""
+def markdown(
+    table: Table,
+    results: Dict[str, Dict[str, logs.Value]],
+    missing: Optional[Dict[str, str]] = None,
+    check: bool = False,
+    miniature: bool = False,
+) -> str:
+    """The table: one line per row, measured (mean ± 95% interval), the paper's number and the difference."""
     paper = PAPER.get(table.key, {})
-    cols = [c for _, c in table.metrics]
-    lines = [
-        "%s (%s); %s." % (table.title, which(table), table.settings_source),
+    missing = missing or {}
+    with_paper = [c for _, c in table.metrics if any(c in r for r in paper.values())]
+    head, cols = ["row"], []
+    for key, col in table.metrics:
+        cols.append((key, col, col in with_paper))
+        head += [col, "paper", "Δ"] if col in with_paper else [col]
+    lines = [NOTICE, ""] if miniature else []
+    lines += [
+        "# %s (%s)" % (table.title, which(table)),
         "",
-        "| row | " + " | ".join("%s | paper" % c for c in cols) + " |",
-        "|" + " --- |" * (1 + 2 * len(cols)),
+        "Settings: %s." % table.settings,
+        "Mode: %s."
+        % (
+            (table.check_note + " (--check: a pipeline check)")
+            if check
+            else table.mode_note
+        ),
+        "",
+        "| " + " | ".join(head) + " |",
+        "|" + " --- |" * len(head),
     ]
+    for row in ("gt",) + ROWS:
+        got = results.get(row)
+        if row != "gt" and table.rows.get(row) is None and row not in paper:
+            continue
+        if row == "gt" and got is None and "gt" not in paper:
+            continue
+        cells = []
+        for key, col, has_paper in cols:
+            mine = (got or {}).get(key)
+            cells.append(
+                _cell(mine)
+                if got is not None
+                else ("n/a" if table.rows.get(row) is None and row != "gt" else "—")
+            )
+            if has_paper:
+                want = paper.get(row, {}).get(col)
+                cells.append("—" if want is None else "%g" % want)
+                cells.append(
+                    "%+.4f" % (mine[0] - want)
+                    if want is not None and mine is not None and mine[0] == mine[0]
+                    else "—"
+                )
+        lines.append("| %s | %s |" % (ROW_NAMES[row], " | ".join(cells)))
+    lines.append("")
+    if "gt" in results:
+        lines.append(
+            "Ground truth: the script's own real-motion loader (%s) in the X row's run."
+            % (table.gt_loader or "none")
+        )
+    for row in ROWS:
+        if row in missing:
+            lines.append("Missing: %s (%s)." % (ROW_NAMES[row], missing[row]))
     for row in ROWS:
         if table.rows.get(row) is None:
-            continue
-        got = results.get(row, {})
-        cells = []
-        for key, col in table.metrics:
-            want = paper.get(row, {}).get(col)
-            cells += [_cell(got.get(key)), "—" if want is None else "%.4f" % want]
-        lines.append("| %s | %s |" % (ROW_NAMES[row], " | ".join(cells)))
-    if not paper:
-        lines += [
-            "",
-            "The paper's numbers are not in this project's sources: the paper columns are empty "
-            "(fill spg_motion/reproduce/tables.py PAPER).",
-        ]
-    na = [(r, table.na[r]) for r in ROWS if table.rows.get(r) is None]
-    if na:
-        lines += [""] + ["Not run: %s (%s)." % (ROW_NAMES[r], why) for r, why in na]
-    return "\n".join(lines)
+            lines.append(
+                "Not run: %s (%s)." % (ROW_NAMES[row], table.na.get(row, "n/a"))
+            )
+    return "\n".join(lines).rstrip() + "\n"
 
 
 def _list() -> str:
@@ -167,8 +273,7 @@ def _list() -> str:
         t = TABLES[key]
         rows = ", ".join(ROW_NAMES[r] for r in ROWS if t.rows.get(r) is not None)
         lines.append(
-            "| %s | %s | %s | %s | %s |"
-            % (key, t.paper or "not established here", t.title, t.upstream, rows)
+            "| %s | %s | %s | %s | %s |" % (key, t.paper, t.title, t.upstream, rows)
         )
     return "\n".join(lines)
 
@@ -190,21 +295,111 @@ def _patched(table: Table, top: str) -> Optional[str]:
     return None
 
 
+def missing_inputs(table: Table, cwd: str, model: str) -> List[str]:
+    """What the script would not find, one line each naming the path and the upstream's flag for it."""
+    out = []
+    if not os.path.isfile(os.path.join(cwd, model)):
+        out.append("the model %s (%s)" % (os.path.join(cwd, model), table.model_flag))
+    folder = os.path.dirname(model)
+    for i in table.inputs:
+        path = os.path.join(cwd, i.path.replace("{model}", folder))
+        if not os.path.exists(path):
+            how = (
+                "its flag: %s" % i.flag
+                if i.flag
+                else "the script reads this path relative to %s (no flag)" % cwd
+            )
+            out.append("%s, %s (%s)" % (path, i.what, how))
+    return out
+
+
+def _load(path: str) -> dict:
+    if os.path.exists(path):
+        with open(path) as f:
+            return json.load(f)
+    return {}
+
+
+def _save(path: str, state: dict) -> None:
+    tmp = path + ".tmp"
+    with open(tmp, "w") as f:
+        json.dump(state, f, indent=1)
+    os.replace(tmp, path)
+
+
+def _complete(record: Optional[dict], argvs: List[List[str]]) -> bool:
+    """Whether a recorded row ran these commands to the end and each run's output parsed."""
+    return bool(
+        record
+        and record.get("argv") == argvs
+        and len(record.get("runs", [])) == len(argvs)
+        and all(r.get("result") for r in record["runs"])
+    )
+
+
+def run_row(
+    table: Table, argvs: List[List[str]], cwd: str, folder: str, out: str
+) -> dict:
+    """Run one row (each of its runs), parse each run's output; a record {argv, runs, result} or {error}."""
+    record = dict(argv=argvs, runs=[])  # type: dict
+    for k, argv in enumerate(argvs):
+        before = _snapshot(folder, table.output)
+        t0 = time.time()
+        name = out if len(argvs) == 1 else out.replace(".out", "_%d.out" % k)
+        with open(name, "w") as f:
+            p = subprocess.run(argv, cwd=cwd, stdout=f, stderr=subprocess.STDOUT)
+        minutes = (time.time() - t0) / 60
+        shown = os.path.relpath(name, folder)
+        if p.returncode != 0:
+            record["error"] = "exit %d after %.1f min; its output: %s" % (
+                p.returncode,
+                minutes,
+                shown,
+            )
+            return record
+        try:
+            path, offset = _new_output(
+                before, _snapshot(folder, table.output), table.append
+            )
+            parsed = read_output(table, path, offset)
+            result = logs.pick(parsed, table.loader)
+        except (ValueError, OSError) as e:
+            record["error"] = "%s (its output: %s)" % (e, shown)
+            return record
+        record["runs"].append(
+            dict(
+                output=os.path.relpath(path, folder),
+                offset=offset,
+                result=result,
+                gt=parsed.get(table.gt_loader) if table.gt_loader else None,
+                minutes=minutes,
+            )
+        )
+    record["result"] = combine([r["result"] for r in record["runs"]])
+    gts = [r["gt"] for r in record["runs"] if r.get("gt")]
+    if gts:
+        record["gt"] = combine(gts)
+    return record
+
+
 def run(a) -> int:
     table = TABLES[a.table]
     rows = _rows(table, a.rows)
-    steps = plan(table, rows, a.model, a.python)
+    steps = plan(table, rows, a.model, a.python, a.check)
     cwd = os.path.join(a.upstream, table.cwd)
     if a.dry_run:
+        print("# %s: %s (%s)" % (table.key, table.title, which(table)))
+        print("# settings: %s" % table.settings)
         print(
-            "# %s: %s (%s); %s"
-            % (table.key, table.title, which(table), table.settings_source)
+            "# mode: %s"
+            % ((table.check_note + " (--check)") if a.check else table.mode_note)
         )
         print("cd %s" % shlex.quote(cwd))
-        for row, argv, why in steps:
-            if argv is None:
+        for row, argvs, why in steps:
+            if argvs is None:
                 print("# %s: not run: %s" % (ROW_NAMES[row], why))
-            else:
+                continue
+            for argv in argvs:
                 print(
                     "%s  # %s"
                     % (" ".join(shlex.quote(x) for x in argv), ROW_NAMES[row])
@@ -215,39 +410,62 @@ def run(a) -> int:
         print("error: " + why, file=sys.stderr)
         return 2
     model = a.model or table.model
-    folder = os.path.dirname(os.path.join(cwd, model))
-    results, record = {}, {}
-    os.makedirs(os.path.join(folder, "spg_reproduce"), exist_ok=True)
-    for row, argv, _ in steps:
-        if argv is None:
-            continue
-        before = _snapshot(folder, table.output)
-        out = os.path.join(folder, "spg_reproduce", "%s_%s.out" % (table.key, row))
-        t0 = time.time()
-        with open(out, "w") as f:
-            p = subprocess.run(argv, cwd=cwd, stdout=f, stderr=subprocess.STDOUT)
-        if p.returncode != 0:
-            print(
-                "error: %s: exit %d (see %s)" % (ROW_NAMES[row], p.returncode, out),
-                file=sys.stderr,
-            )
-            return 1
-        path, offset = _new_output(before, _snapshot(folder, table.output))
-        results[row] = read_result(table, path, offset)
-        record[row] = dict(
-            argv=argv,
-            output=os.path.relpath(path, folder),
-            minutes=(time.time() - t0) / 60,
+    lacking = missing_inputs(table, cwd, model)
+    if lacking:
+        print(
+            "error: %s: the script would not find:\n  %s"
+            % (table.key, "\n  ".join(lacking)),
+            file=sys.stderr,
         )
-        print("%s: %s" % (ROW_NAMES[row], results[row]))
-    text = markdown(table, results)
-    path = a.out or os.path.join(folder, "spg_reproduce", table.key + ".md")
+        return 2
+    miniature = os.path.exists(os.path.join(a.upstream, MINIATURE))
+    if miniature:
+        print(NOTICE)
+    folder = os.path.dirname(os.path.join(cwd, model))
+    tag = table.key + ("-check" if a.check else "")
+    work = os.path.join(folder, "spg_reproduce")
+    os.makedirs(work, exist_ok=True)
+    state_path = os.path.join(work, tag + ".json")
+    state = _load(state_path)
+    state.update(table=table.key, check=a.check, miniature=miniature)
+    records = state.setdefault("rows", {})
+    for row, argvs, _ in steps:
+        if argvs is None:
+            continue
+        if not a.force and _complete(records.get(row), argvs):
+            print(
+                "%s: complete in %s, skipped (--force runs it again)"
+                % (ROW_NAMES[row], state_path)
+            )
+            continue
+        print("%s: %d run(s) ..." % (ROW_NAMES[row], len(argvs)), flush=True)
+        rec = run_row(
+            table, argvs, cwd, folder, os.path.join(work, "%s_%s.out" % (tag, row))
+        )
+        records[row] = rec
+        _save(state_path, state)
+        print(
+            "%s: %s" % (ROW_NAMES[row], rec.get("error") or rec["result"]), flush=True
+        )
+    results, missing = {}, {}
+    for row, argvs, _ in steps:
+        if argvs is None:
+            continue
+        rec = records.get(row, {})
+        if _complete(rec, argvs):
+            results[row] = rec["result"]
+            if "gt" not in results and rec.get("gt"):
+                results["gt"] = rec["gt"]
+        else:
+            missing[row] = rec.get("error", "not run")
+    text = markdown(table, results, missing, a.check, miniature)
+    path = a.out or os.path.join(work, tag + ".md")
     with open(path, "w") as f:
-        f.write(text + "\n")
-    with open(os.path.splitext(path)[0] + ".json", "w") as f:
-        json.dump(dict(table=table.key, results=results, runs=record), f, indent=1)
+        f.write(text)
+    state["markdown"] = os.path.relpath(path, work) if not a.out else path
+    _save(state_path, state)
     print(text)
-    return 0
+    return 1 if missing else 0
 
 
 def main(argv=None) -> int:
@@ -256,6 +474,10 @@ def main(argv=None) -> int:
         print(_list())
         return 0
     try:
+        if a.cmd == "miniature":
+            from spg_motion.reproduce import miniature
+
+            return miniature.main(a)
         return run(a)
     except ValueError as e:
         print("error: %s" % e, file=sys.stderr)

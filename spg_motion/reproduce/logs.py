@@ -34,6 +34,8 @@ NAMED = re.compile(r"\(([^()]+(?:\(m\))?)\): Mean: (\S+?) CInt: (\S+?);")
 LOADER = re.compile(r"^---> \[(.+?)\]")
 REPLICATION_LINE = re.compile(r"^---> \[(.+?)\] ([A-Za-z_ ]+?): (\S+?)s?\s*$")
 REPLICATION_TOPK = re.compile(r"\(top (\d+)\): (\S+)")
+# per-replication names that the Summary blocks spell otherwise (eval_t2m.py / eval_humanml.py)
+SUMMARY_NAMES = {"Multimodality": "MultiModality"}
 
 
 def _f(text: str) -> float:
@@ -86,14 +88,15 @@ def replications(text: str) -> Dict[str, Dict[str, Value]]:
                 v = _f(m.group(3))
             except ValueError:
                 continue
-            values.setdefault(loader, {}).setdefault(m.group(2), []).append(v)
+            name = SUMMARY_NAMES.get(m.group(2), m.group(2))
+            values.setdefault(loader, {}).setdefault(name, []).append(v)
     return {
-        loader: {k: _mean_ci(v) for k, v in metrics.items()}
+        loader: {k: mean_ci(v) for k, v in metrics.items()}
         for loader, metrics in values.items()
     }
 
 
-def _mean_ci(v: List[float]) -> Value:
+def mean_ci(v: List[float]) -> Value:
     """(mean, 1.96 std / sqrt(n)) with the population std, as the upstreams' get_metric_statistics; ci None for n = 1."""
     n = len(v)
     mean = sum(v) / n
@@ -141,14 +144,11 @@ def a2m_yaml(text: str) -> Dict[str, Dict[str, Value]]:
     out = {}  # type: Dict[str, Dict[str, Value]]
     for key, vals in (d.get("feats") or {}).items():
         metric, _, loader = key.rpartition("_")
-        nums = [float(v) for v in vals if str(v) != "nan"]
+        if not isinstance(vals, list):  # the unconstrained metrics of one repetition
+            vals = [vals]
+        nums = [float(v) for v in vals if v is not None and str(v) != "nan"]
         if nums:
-            out.setdefault(loader, {})[metric] = _mean_ci(nums)
-    for key, v in d.items():
-        if key.endswith("_unconstrained") and v is not None:
-            name = key[: -len("_unconstrained")]
-            v = v[0] if isinstance(v, tuple) else v
-            out.setdefault("unconstrained", {})[name] = (float(v), None)
+            out.setdefault(loader, {})[metric] = mean_ci(nums)
     return out
 
 

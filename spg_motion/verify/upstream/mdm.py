@@ -677,6 +677,13 @@ def _compare_cli(work: str, model_path: str) -> List[Row]:
             dict(sg_scale=0.3, sg_shift=40),
         )
     )
+    bad.append(
+        (
+            "unconstrained",
+            ["--unconstrained_repetitions", "0"],
+            "--unconstrained_repetitions",
+        )
+    )
     with common.argv(["train", "--save_dir", os.path.join(work, "train-compare")]):
         from utils import parser_util
 
@@ -688,4 +695,23 @@ def _compare_cli(work: str, model_path: str) -> List[Row]:
         create_gaussian_diffusion,
         [train, common.old_args(model_path)],
         lambda kw: common.spaced_x0(STEPS, [STEPS], **kw),
+    ) + [_unconstrained_flags_row(parse)]
+
+
+def _unconstrained_flags_row(parse) -> Row:
+    """The unconstrained table's flags (eval/a2m/gru_eval.py) reach args, off by default."""
+    cases = [
+        (["--unconstrained_repetitions", "20", "--precision_recall"], (20, True)),
+        (["--unconstrained_repetitions", "1"], (1, False)),
+        ([], (1, False)),
+    ]
+    bad = 0
+    for flags, want in cases:
+        args = parse("unconstrained", flags)
+        bad += int((args.unconstrained_repetitions, args.precision_recall) != want)
+    return Row(
+        "compare: unconstrained table flags (--unconstrained_repetitions, --precision_recall) reach args",
+        len(cases),
+        bad,
+        0.0,
     )
