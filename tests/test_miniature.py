@@ -201,6 +201,16 @@ def mdm_miniature(tmp_path_factory):
     if not src:
         pytest.skip("SPG_UPSTREAM_MDM not set")
     python = os.environ.get("SPG_UPSTREAM_PYTHON") or sys.executable
+    need = (
+        "import torch, scipy, smplx, sklearn, pandas, joblib, wandb, yaml, matplotlib"
+    )
+    p = subprocess.run(
+        [python, "-c", need], stdout=subprocess.PIPE, stderr=subprocess.STDOUT
+    )
+    if p.returncode != 0:
+        pytest.skip(
+            "%s lacks MDM's requirements: %s" % (python, p.stdout.decode()[-200:])
+        )
     top = str(tmp_path_factory.mktemp("mini") / "mdm")
     _patched_copy(src, top)
     p = subprocess.run(

@@ -579,3 +579,18 @@ def test_missing_inputs_are_named_with_the_upstream_s_flag_before_any_row(
 def test_run_refuses_an_unpatched_checkout(tmp_path, capsys):
     assert rep.main(["run", "mdm-a2m", "--upstream", str(tmp_path)]) == 2
     assert "spg-patch apply mdm" in capsys.readouterr().err
+
+
+def test_the_model_path_comes_right_after_the_script():
+    # OmniControl's parser takes the first bare word as the model path (get_model_path_from_args)
+    for t in tables.TABLES.values():
+        for row in tables.applicable(t):
+            for check in (False, True):
+                argv = tables.command(t, row, check=check)
+                assert argv[:2] == ["python", "-m"] and argv[3:5] == [
+                    t.model_flag,
+                    t.model,
+                ]
+                assert all(
+                    not a.startswith("--") or a != t.model_flag for a in argv[5:]
+                )

@@ -167,11 +167,6 @@ def read_output(
     return parsed
 
 
-def read_result(table: Table, path: str, offset: int = 0) -> Dict[str, logs.Value]:
-    """The generated motions' metrics of one run's output file."""
-    return logs.pick(read_output(table, path, offset), table.loader)
-
-
 def combine(values: List[Dict[str, logs.Value]]) -> Dict[str, logs.Value]:
     """One run's metrics, or the mean over several runs with 1.96 std / sqrt(n) (the upstreams' get_metric_statistics)."""
     if len(values) == 1:
@@ -194,6 +189,20 @@ def _cell(v: Optional[logs.Value]) -> str:
     return "%.4f" % mean + ("" if ci is None else " ± %.4f" % ci)
 
 
+def _row_cells(got, want, cols, applies: bool) -> List[str]:
+    """One markdown row's cells: measured (or '—' not measured, 'n/a' not applicable), then paper and difference."""
+    cells = []
+    for key, col, has_paper in cols:
+        mine = (got or {}).get(key)
+        cells.append(_cell(mine) if got is not None else ("—" if applies else "n/a"))
+        if has_paper:
+            paper = want.get(col)
+            cells.append("—" if paper is None else "%g" % paper)
+            diff = mine is not None and paper is not None and mine[0] == mine[0]
+            cells.append("%+.4f" % (mine[0] - paper) if diff else "—")
+    return cells
+
+
 def markdown(
     table: Table,
     results: Dict[str, Dict[str, logs.Value]],
@@ -204,63 +213,46 @@ def markdown(
     """The table: one line per row, measured (mean ± 95% interval), the paper's number and the difference."""
     paper = PAPER.get(table.key, {})
     missing = missing or {}
-    with_paper = [c for _, c in table.metrics if any(c in r for r in paper.values())]
-    head, cols = ["row"], []
-    for key, col in table.metrics:
-        cols.append((key, col, col in with_paper))
-        head += [col, "paper", "Δ"] if col in with_paper else [col]
+    with_paper = {c for r in paper.values() for c in r}
+    cols = [(key, col, col in with_paper) for key, col in table.metrics]
+    head = ["row"]
+    for _, col, has_paper in cols:
+        head += [col, "paper", "Δ"] if has_paper else [col]
+    mode = (
+        (table.check_note + " (--check: a pipeline check)")
+        if check
+        else table.mode_note
+    )
     lines = [NOTICE, ""] if miniature else []
     lines += [
         "# %s (%s)" % (table.title, which(table)),
         "",
         "Settings: %s." % table.settings,
-        "Mode: %s."
-        % (
-            (table.check_note + " (--check: a pipeline check)")
-            if check
-            else table.mode_note
-        ),
+        "Mode: %s." % mode,
         "",
         "| " + " | ".join(head) + " |",
         "|" + " --- |" * len(head),
     ]
     for row in ("gt",) + ROWS:
-        got = results.get(row)
-        if row != "gt" and table.rows.get(row) is None and row not in paper:
+        applies = row == "gt" or table.rows.get(row) is not None
+        if row not in results and row not in paper and (row == "gt" or not applies):
             continue
-        if row == "gt" and got is None and "gt" not in paper:
-            continue
-        cells = []
-        for key, col, has_paper in cols:
-            mine = (got or {}).get(key)
-            cells.append(
-                _cell(mine)
-                if got is not None
-                else ("n/a" if table.rows.get(row) is None and row != "gt" else "—")
-            )
-            if has_paper:
-                want = paper.get(row, {}).get(col)
-                cells.append("—" if want is None else "%g" % want)
-                cells.append(
-                    "%+.4f" % (mine[0] - want)
-                    if want is not None and mine is not None and mine[0] == mine[0]
-                    else "—"
-                )
+        cells = _row_cells(results.get(row), paper.get(row, {}), cols, applies)
         lines.append("| %s | %s |" % (ROW_NAMES[row], " | ".join(cells)))
     lines.append("")
     if "gt" in results:
         lines.append(
             "Ground truth: the script's own real-motion loader (%s) in the X row's run."
-            % (table.gt_loader or "none")
+            % table.gt_loader
         )
-    for row in ROWS:
-        if row in missing:
-            lines.append("Missing: %s (%s)." % (ROW_NAMES[row], missing[row]))
-    for row in ROWS:
-        if table.rows.get(row) is None:
-            lines.append(
-                "Not run: %s (%s)." % (ROW_NAMES[row], table.na.get(row, "n/a"))
-            )
+    lines += [
+        "Missing: %s (%s)." % (ROW_NAMES[r], missing[r]) for r in ROWS if r in missing
+    ]
+    lines += [
+        "Not run: %s (%s)." % (ROW_NAMES[r], table.na.get(r, "n/a"))
+        for r in ROWS
+        if table.rows.get(r) is None
+    ]
     return "\n".join(lines).rstrip() + "\n"
 
 

@@ -11,8 +11,10 @@ The formats are the upstreams' logging code, not ours (file:line at the pinned c
   ``---> [LOADER] R_precision: (top 1): %.4f ...`` (MDM's l.61-127, MotionCLR's l.54-119), averaged
   here, for a run without a summary (MotionCLR's default single replication);
 - ``a2m_yaml``: MDM's ``eval/eval_humanact12_uestc.py`` yaml (l.40-46): per-seed strings under
-  ``feats`` (``fid_gen``, ``accuracy_gen``, ...), averaged here with 1.96 std / sqrt(n); the
-  unconstrained run's numpy scalars (``fid_unconstrained``) are read without running any code.
+  ``feats`` (``fid_gen``, ``accuracy_gen``, ...; UESTC per split: ``fid_gen_test``), averaged here
+  with 1.96 std / sqrt(n); the unconstrained metrics in ``feats`` too (``fid_unconstrained``: a
+  numpy scalar, or one value per repetition with the comparison patch's
+  ``--unconstrained_repetitions``), read without running any code.
 
 The generated motions' loader is the one that is not ``ground truth`` (MDM's ``vald``, MotionCLR's
 ``text2motion``); ``pick`` takes it.
