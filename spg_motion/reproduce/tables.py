@@ -198,6 +198,18 @@ _A2M_ROWS = dict(
     spg=["--spg_preset", "mdm-a2m"],
 )
 _A2M_NA = {k: NO_CFG for k in ("cfg", "cfg_icg", "cfg_sg", "cfg_spg")}
+_A2M_FULL = dict(
+    mode=("--eval_mode", "full"),
+    mode_note="eval_humanact12_uestc.py's full: 20 seeds of 1000 samples",
+    check=("--eval_mode", "debug"),
+    check_note="eval_humanact12_uestc.py's debug: 2 seeds of 10 samples",
+    rows=_only(_A2M_ROWS, _A2M_NA),
+    na=_A2M_NA,
+)
+_UNCONSTRAINED_NA = dict(
+    _A2M_NA,
+    icg="an unconstrained model has no condition to replace (the paper's Table 5 has no ICG row)",
+)
 
 # OmniControl: one replication per run (eval_mode omnicontrol), so five runs with their own seed.
 _OMNICONTROL = dict(
@@ -244,6 +256,10 @@ _NO_TEXT_ICG = (
     "with --cond_mode only_spatial OmniControl's network never reads the text (model/cmdm.py: "
     "'text' not in cond_mode), so ICG has no condition to replace; the paper prints an ICG row here "
     "(Table 4, FID 0.968) without saying which condition it replaced"
+)
+
+_SPATIAL_NA = dict(
+    {k: _NO_TEXT for k in ("cfg", "cfg_icg", "cfg_sg", "cfg_spg")}, icg=_NO_TEXT_ICG
 )
 
 TABLES = {
@@ -301,12 +317,7 @@ TABLES = {
             paper="Table 5",
             title="MDM, action-to-motion, HumanAct12",
             model="./save/humanact12/model000350000.pt",
-            mode=("--eval_mode", "full"),
-            mode_note="eval_humanact12_uestc.py's full: 20 seeds of 1000 samples",
-            check=("--eval_mode", "debug"),
-            check_note="eval_humanact12_uestc.py's debug: 2 seeds of 10 samples",
-            rows=_only(_A2M_ROWS, _A2M_NA),
-            na=_A2M_NA,
+            **_A2M_FULL,
             loader=("gen",),
             gt_loader="gt2",  # a second shuffle of the real takes (gt: the same one, FID 0)
             metrics=A2M_METRICS,
@@ -332,12 +343,7 @@ TABLES = {
             paper="Table 5",
             title="MDM, action-to-motion, UESTC",
             model="./save/uestc/model000950000.pt",
-            mode=("--eval_mode", "full"),
-            mode_note="eval_humanact12_uestc.py's full: 20 seeds of 1000 samples",
-            check=("--eval_mode", "debug"),
-            check_note="eval_humanact12_uestc.py's debug: 2 seeds of 10 samples",
-            rows=_only(_A2M_ROWS, _A2M_NA),
-            na=_A2M_NA,
+            **_A2M_FULL,
             loader=(
                 "test",
             ),  # stgcn_eval.py: metrics per split, fid_gen_test etc.; the test split
@@ -398,15 +404,9 @@ TABLES = {
                     sg=["--sg_preset", "mdm-unconstrained"],
                     spg=["--spg_preset", "mdm-unconstrained"],
                 ),
-                dict(
-                    _A2M_NA,
-                    icg="an unconstrained model has no condition to replace (the paper's Table 5 has no ICG row)",
-                ),
+                _UNCONSTRAINED_NA,
             ),
-            na=dict(
-                _A2M_NA,
-                icg="an unconstrained model has no condition to replace (the paper's Table 5 has no ICG row)",
-            ),
+            na=_UNCONSTRAINED_NA,
             loader=("unconstrained",),
             gt_loader="",
             metrics=UNCONSTRAINED_METRICS,
@@ -522,15 +522,9 @@ TABLES = {
                         "omnicontrol-spatial",
                     ],
                 ),
-                dict(
-                    {k: _NO_TEXT for k in ("cfg", "cfg_icg", "cfg_sg", "cfg_spg")},
-                    icg=_NO_TEXT_ICG,
-                ),
+                _SPATIAL_NA,
             ),
-            na=dict(
-                {k: _NO_TEXT for k in ("cfg", "cfg_icg", "cfg_sg", "cfg_spg")},
-                icg=_NO_TEXT_ICG,
-            ),
+            na=_SPATIAL_NA,
             settings="Table 7, OmniControl spatial constraint (no CFG: the paper's Table 4 has none)",
             **_OMNICONTROL,
         ),
