@@ -235,3 +235,20 @@ def test_comparison_patch_applies_on_top_of_the_spg_patch(path, tmp_path):
     assert err is None, err
     want = os.path.join(os.path.dirname(upstream.core_path(name)), "spg_compare.py")
     assert _read(os.path.join(tree, want)) == _read(COMPARE)
+
+
+@pytest.mark.parametrize("path", PATCHES, ids=NAMES)
+def test_the_diffusion_builders_read_spg_settings_with_defaults(path):
+    # create_gaussian_diffusion (utils/model_util.py) also builds from a saved args.json or a
+    # namespace of one's own that sets only spg_scale and spg_kernel: every other setting it
+    # reads must have a default (PriorMDM's print read args.spg_start unguarded and raised)
+    import re
+
+    section, bad = "", []
+    for line in _read(path).decode("utf-8").splitlines():
+        if line.startswith("diff --git"):
+            section = line.split()[-1]
+        elif section.endswith("model_util.py") and line.startswith("+"):
+            if re.search(r"\bargs\.spg_(kernel|start|stop|preset)\b", line):
+                bad.append(line)
+    assert not bad, bad
