@@ -478,6 +478,7 @@ def test_run_finds_each_row_s_log_and_writes_measured_paper_and_difference(tmp_p
     assert cells[1:4] == ["%.4f ± 0.0100" % none, "0.714", "%+.4f" % (none - 0.714)]
     gt = [l for l in text.splitlines() if l.startswith("| ground truth |")][0]
     assert "0.0020 ± 0.0000 | 0.007 | -0.0050" in gt
+    assert "(ground truth) in the X (no guidance) row's run." in text
     assert "MINIATURE" not in text and "Missing:" not in text
     # the re-run skips the complete rows; --force runs them again
     calls = (folder / "calls.txt").read_text().splitlines()
@@ -518,6 +519,21 @@ def test_a_failed_row_leaves_the_others_and_the_table_says_why(tmp_path, monkeyp
         .endswith("sg_preset_mdm-humanml3d")
     )
     assert len((folder / "calls.txt").read_text().splitlines()) == 3
+
+
+def test_the_ground_truth_names_the_run_it_came_from(tmp_path):
+    top, fake, folder = _fake_upstream(tmp_path, "mdm-humanml3d")
+    argv = [
+        "run",
+        "mdm-humanml3d",
+        "--upstream",
+        str(top),
+        "--model",
+        "./save/m/model.pt",
+    ]
+    assert rep.main(argv + ["--python", str(fake), "--rows", "cfg_sg,cfg_spg"]) == 0
+    md = (folder / "spg_reproduce" / "mdm-humanml3d.md").read_text()
+    assert "(ground truth) in the CFG + SG row's run." in md, md
 
 
 def test_repeated_runs_are_combined_as_the_upstreams_statistics(tmp_path):

@@ -209,8 +209,10 @@ def markdown(
     missing: Optional[Dict[str, str]] = None,
     check: bool = False,
     miniature: bool = False,
+    gt_row: str = "none",
 ) -> str:
-    """The table: one line per row, measured (mean ± 95% interval), the paper's number and the difference."""
+    """The table: one line per row, measured (mean ± 95% interval), the paper's number and the
+    difference; the ground truth as the script printed it in gt_row's run."""
     paper = PAPER.get(table.key, {})
     missing = missing or {}
     with_paper = {c for r in paper.values() for c in r}
@@ -242,8 +244,8 @@ def markdown(
     lines.append("")
     if "gt" in results:
         lines.append(
-            "Ground truth: the script's own real-motion loader (%s) in the X row's run."
-            % table.gt_loader
+            "Ground truth: the script's own real-motion loader (%s) in the %s row's run."
+            % (table.gt_loader, ROW_NAMES[gt_row])
         )
     lines += [
         "Missing: %s (%s)." % (ROW_NAMES[r], missing[r]) for r in ROWS if r in missing
@@ -439,7 +441,7 @@ def run(a) -> int:
         print(
             "%s: %s" % (ROW_NAMES[row], rec.get("error") or rec["result"]), flush=True
         )
-    results, missing = {}, {}
+    results, missing, gt_row = {}, {}, "none"
     for row, argvs, _ in steps:
         if argvs is None:
             continue
@@ -447,10 +449,10 @@ def run(a) -> int:
         if _complete(rec, argvs):
             results[row] = rec["result"]
             if "gt" not in results and rec.get("gt"):
-                results["gt"] = rec["gt"]
+                results["gt"], gt_row = rec["gt"], row
         else:
             missing[row] = rec.get("error", "not run")
-    text = markdown(table, results, missing, a.check, miniature)
+    text = markdown(table, results, missing, a.check, miniature, gt_row)
     path = a.out or os.path.join(work, tag + ".md")
     with open(path, "w") as f:
         f.write(text)
