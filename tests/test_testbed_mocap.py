@@ -363,6 +363,56 @@ def test_loader_reads_labels_resamples_and_skips_with_reasons(tmp_path):
     assert ds.source_fps == (30.0,)
 
 
+def _root_carries_the_translation(values: np.ndarray) -> np.ndarray:
+    """The same global motion with the translation moved from Hips to joint_Root (no rotation there)."""
+    v = values.copy()
+    hips = np.array(JOINTS[1][2], float)
+    moved = v[:, 6:9] - hips
+    v[:, 0:3] += moved
+    v[:, 6:9] -= moved
+    return v
+
+
+@pytest.mark.parametrize("which", ["some", "all"])
+def test_loader_reads_takes_whose_root_joint_moves(tmp_path, which):
+    """joint_Root carries the translation in some (or all) takes: every take loads, Hips is the
+    root, and the positions are those of the same motion with the translation on Hips.
+    """
+    plain, moving = tmp_path / "plain", tmp_path / "moving"
+    make_dataset(plain, per_cell=3)
+    make_dataset(moving, per_cell=3)
+    names = sorted(f for f in os.listdir(str(moving / "data")) if f.endswith(".bvh"))
+    changed = names if which == "all" else names[::3]
+    for name in changed:
+        path = str(moving / "data" / name)
+        values = _root_carries_the_translation(bvh.read(path).values)
+        write_bvh(path, values)
+        root_path = bvh.positions(bvh.read(path))[:, 0]
+        assert np.ptp(root_path[:, 2]) > 10  # joint_Root really moves (cm)
+    a, b = mocap.load(str(plain), cache=""), mocap.load(str(moving), cache="")
+    assert len(b.takes) == len(a.takes) == 12 and not b.skipped
+    assert b.skeleton == a.skeleton and b.skeleton.names[0] == "Hips"
+    assert b.skeleton.n_joints == len(JOINTS) - 1
+    for x, y in zip(a.takes, b.takes):
+        assert x.name == y.name
+        np.testing.assert_allclose(y.joints, x.joints, atol=1e-5)
+
+
+def test_a_skeleton_that_cannot_be_used_is_one_error_naming_a_file(tmp_path):
+    root = tmp_path / "ds"
+    make_dataset(root, per_cell=2)
+    for name in os.listdir(str(root / "data")):
+        if name.endswith(".bvh"):
+            path = str(root / "data" / name)
+            text = open(path).read().replace("UpperLeg_L", "UpperLeg")
+            open(path, "w").write(text)
+    with pytest.raises(ValueError) as e:
+        mocap.load(str(root), cache="")
+    msg = str(e.value)
+    assert "cannot be used" in msg and "need one l-side child of the root Hips" in msg
+    assert "take_0_0_00.bvh" in msg and "8 takes" in msg, msg
+
+
 def test_loader_cache_gives_the_same_takes(tmp_path):
     root = tmp_path / "ds"
     make_dataset(root, per_cell=3)

@@ -8,8 +8,11 @@ most takes share; feet and hips found by their names), the frame rate from each 
 ``Frame Time``. Every take becomes joint positions in metres (``UNITS`` per metre in the files:
 centimetres), y up, resampled to ``FPS`` (20, HumanML3D's rate) by linear interpolation of the
 joint positions at times k / 20 s (from 30 fps: every other output frame is a source frame, the
-ones between are the mean of two neighbours). A leading root joint that never moves (the data's
-``joint_Root``, at the origin) is dropped: the pelvis (``Hips``) becomes the root.
+ones between are the mean of two neighbours). A root joint with one child (the data's
+``joint_Root``: at the origin in dataset 2, carrying the translation in some takes of other
+datasets of this layout) is dropped, whether or not it moves: positions are global after forward
+kinematics, and its child, the pelvis (``Hips``), becomes the root. A skeleton that cannot be used
+(no hips or feet found by name) is one ValueError naming the reason and a file.
 
 Files that cannot be used are skipped, each with its reason, never half-loaded: a json without
 its BVH or the reverse, a json that is not ``{"content": int, "style": int}`` in range, a BVH that
@@ -237,15 +240,18 @@ def _parse(files: Sequence[str], progress: bool):
     # The hierarchy most takes share is the skeleton; the others are skipped.
     shapes = collections.Counter((m.names, m.parents) for m, _ in parsed.values())
     (names, parents), _ = shapes.most_common(1)[0]
-    still = [
-        np.abs(p[:, 0]).max() < 1e-9
-        for m, p in parsed.values()
-        if (m.names, m.parents) == (names, parents)
-    ]
-    drop = int(
-        all(still) and parents.count(0) == 1
-    )  # a root that never moves, one child
-    skel = skeleton(names[drop:], [max(p - drop, -1) for p in parents[drop:]], FPS)
+    # A root with one child is no body joint (the data's joint_Root): drop it, whether it stays
+    # at the origin or carries the translation in some takes (positions are global after
+    # forward kinematics, so nothing is lost), and its child (Hips) is the root.
+    drop = int(len(names) > 1 and parents.count(0) == 1)
+    try:
+        skel = skeleton(names[drop:], [max(p - drop, -1) for p in parents[drop:]], FPS)
+    except ValueError as e:
+        example = next(s for s, (m, _) in parsed.items() if m.names == names)
+        raise ValueError(
+            "the skeleton of %d takes (e.g. %s.bvh) cannot be used: %s"
+            % (shapes[(names, parents)], example, e)
+        )
     out, rates = {}, set()
     for stem, (m, p) in parsed.items():
         if (m.names, m.parents) != (names, parents):
