@@ -16,11 +16,16 @@ import pytest
 from spg_motion.testbed import bvh, data, features, mocap
 
 HERE = os.path.dirname(os.path.abspath(__file__))
-ARCHIVE = os.path.join(
-    os.path.dirname(os.path.dirname(HERE)),
-    "shared",
-    "data",
-    "bandai-namco-motiondataset-2.tar.xz",
+ARCHIVE = (
+    os.environ.get(  # a worktree elsewhere names the archive in SPG_TESTBED_ARCHIVE
+        "SPG_TESTBED_ARCHIVE",
+        os.path.join(
+            os.path.dirname(os.path.dirname(HERE)),
+            "shared",
+            "data",
+            "bandai-namco-motiondataset-2.tar.xz",
+        ),
+    )
 )
 SUBDIR = os.path.join("dataset", "Bandai-Namco-Research-Motiondataset-2")
 

@@ -16,6 +16,12 @@ Features are those of ``spg_motion.testbed.features``, computed on each whole ta
 depend on where a window starts, so a window is a slice. Without ``data_dir`` the source is
 ``spg_motion.testbed.procedural`` (download-free, for ``--quick`` runs and the tests).
 
+With ``prompts=True`` (the text-to-motion setting) a clip's label is its (content, style) prompt
+(``text.prompt``: "walk turn left, elderly"; label ``content * styles + style``, ``actions`` the
+prompts), and ``HELDOUT`` (content, style) cells, no two sharing a content or a style
+(``heldout_cells``, seeded), are held out: every take of them is a fourth split, ``heldout``, and
+train / val / test (and the training windows) hold none of them.
+
 ``python -m spg_motion.testbed.data --data DIR`` prints what a directory holds: takes, frames,
 seconds, every label with its count, the split sizes, and every file skipped with its reason.
 """
@@ -26,11 +32,12 @@ from typing import Dict, List, NamedTuple, Optional, Sequence, Tuple
 import numpy as np
 import torch
 
-from spg_motion.testbed import features, mocap, procedural
+from spg_motion.testbed import features, mocap, procedural, text
 from spg_motion.testbed.features import Skeleton
 
 FRAMES = 60  # the model's length: 3 s at 20 fps
 SPLITS = ("train", "val", "test")
+HELDOUT = 5  # (content, style) compositions held out of the prompt setting's training
 
 
 class Clips(NamedTuple):
@@ -48,7 +55,9 @@ class Source(NamedTuple):
     skeleton: Skeleton
     actions: Tuple[str, ...]
     frames: int
-    splits: Dict[str, Clips]  # the fixed evaluation clips of train, val and test
+    splits: Dict[
+        str, Clips
+    ]  # the fixed evaluation clips of train, val, test (and heldout)
     windows: "Windows"  # random training windows
     info: dict  # the results' data block (no machine paths)
 
@@ -58,16 +67,18 @@ class Source(NamedTuple):
         """(labels, lengths) of n generated clips: balanced labels, each with the length of a
         random clip of that label in split (seeded; procedural: lengths drawn as its data's).
         """
-        labels = np.arange(n) % len(self.actions)
         if self.name == "procedural":
+            labels = np.arange(n) % len(self.actions)
             return labels, procedural.clip_lengths(n, 10_000 + seed)
-        clips = self.splits[split]
-        missing = sorted(set(labels.tolist()) - set(clips.labels.tolist()))
-        if missing:
+        if split not in self.splits:
             raise ValueError(
-                "the %s split has no clip of action %s"
-                % (split, [self.actions[a] for a in missing])
+                "split must be one of %s, got %r" % (sorted(self.splits), split)
             )
+        clips = self.splits[split]
+        present = np.unique(
+            clips.labels
+        )  # the prompt setting's splits hold some prompts
+        labels = present[np.arange(n) % len(present)]
         rng = np.random.RandomState([seed, 11])
         lengths = np.array(
             [rng.choice(clips.lengths[clips.labels == a]) for a in labels], np.int64
@@ -90,6 +101,11 @@ class Windows:
     def sample(self, n: int, generator: torch.Generator) -> Clips:
         """n windows: takes uniformly at random, starts uniform in [0, L - frames] (seeded by generator)."""
         idx = torch.randint(0, len(self.takes), (n,), generator=generator)
+        return self.cut(idx, generator)
+
+    def cut(self, idx: torch.Tensor, generator: torch.Generator) -> Clips:
+        """Windows of the takes idx [n] (long), starts uniform in [0, L - frames] (seeded by generator)."""
+        n = len(idx)
         span = (self.lengths[idx] - self.frames + 1).clamp(min=1)
         start = (torch.rand(n, generator=generator) * span).long()
         out = np.zeros((n, self.frames, self.takes[0].shape[1]), np.float32)
@@ -151,10 +167,46 @@ def _procedural(frames: int) -> Source:
     )
 
 
-def _mocap(root: str, frames: int, seed: int, progress: bool) -> Source:
+def heldout_cells(
+    n_contents: int, n_styles: int, k: int = HELDOUT, seed: int = 0
+) -> List[Tuple[int, int]]:
+    """k (content, style) cells, no two sharing a content or a style (seeded), sorted."""
+    if not 1 <= k <= min(n_contents, n_styles):
+        raise ValueError(
+            "need 1 <= heldout <= min(contents, styles) = %d, got heldout=%d"
+            % (min(n_contents, n_styles), k)
+        )
+    rng = np.random.RandomState([seed, 25])
+    contents, styles = rng.permutation(n_contents)[:k], rng.permutation(n_styles)[:k]
+    return sorted((int(c), int(s)) for c, s in zip(contents, styles))
+
+
+def prompt_parts(
+    takes: Sequence[mocap.Take], parts: Dict[str, List[int]], held
+) -> Dict[str, List[int]]:
+    """The prompt setting's take indices: train / val / test without the held cells, and 'heldout':
+    every take of the held (content, style) cells, which no training sees."""
+    cell = lambda i: (takes[i].content, takes[i].style)  # noqa: E731
+    out = {s: [i for i in idx if cell(i) not in held] for s, idx in parts.items()}
+    out["heldout"] = sorted(i for i in range(len(takes)) if cell(i) in held)
+    return out
+
+
+def _mocap(
+    root: str, frames: int, seed: int, progress: bool, prompts: bool = False
+) -> Source:
     ds = mocap.load(root, progress=progress)
     skel = ds.skeleton
     parts = split(ds.takes, seed)
+    names = mocap.display_names(ds.contents)
+    styles = mocap.display_names(ds.styles)
+    if prompts:  # every content and style stays in training: at most min(...) - 1 cells
+        k = min(HELDOUT, min(len(ds.contents), len(ds.styles)) - 1)
+        held = heldout_cells(len(ds.contents), len(ds.styles), k, seed)
+        parts = prompt_parts(ds.takes, parts, set(held))
+        label = lambda t: t.content * len(styles) + t.style  # noqa: E731
+    else:
+        label = lambda t: t.content  # noqa: E731
     feats = [features.encode(t.joints[None], skel)[0] for t in ds.takes]
     splits = {}
     for s, idx in parts.items():
@@ -163,13 +215,12 @@ def _mocap(root: str, frames: int, seed: int, progress: bool) -> Source:
         for k, i in enumerate(idx):
             a, m = centred_window(len(feats[i]), frames)
             clips[k, :m], lengths[k] = feats[i][a : a + m], m
-        labels = np.array([ds.takes[i].content for i in idx], np.int64)
+        labels = np.array([label(ds.takes[i]) for i in idx], np.int64)
         splits[s] = Clips(clips, labels, lengths)
     train = parts["train"]
     windows = Windows(
-        [feats[i] for i in train], [ds.takes[i].content for i in train], frames
+        [feats[i] for i in train], [label(ds.takes[i]) for i in train], frames
     )
-    names = mocap.display_names(ds.contents)
     info = dict(
         name=mocap.NAME,
         source=mocap.SOURCE,
@@ -181,7 +232,7 @@ def _mocap(root: str, frames: int, seed: int, progress: bool) -> Source:
         joints=skel.n_joints,
         skeleton=list(skel.names),
         actions=list(names),
-        styles=list(mocap.display_names(ds.styles)),
+        styles=list(styles),
         split_seed=seed,
         split_rule="by take, every content x style cell shuffled and cut %d/%d/%d %%"
         % tuple(round(100 * v) for v in mocap.SPLIT),
@@ -198,7 +249,18 @@ def _mocap(root: str, frames: int, seed: int, progress: bool) -> Source:
         },
         skipped=len(ds.skipped),
     )
-    return Source(mocap.NAME, skel, names, frames, splits, windows, info)
+    if not prompts:
+        return Source(mocap.NAME, skel, names, frames, splits, windows, info)
+    texts = tuple(text.prompt(c, s) for c in names for s in styles)
+    info.update(
+        setting="prompts",
+        prompts=list(texts),
+        heldout=[texts[c * len(styles) + s] for c, s in held],
+        heldout_rule="%d (content, style) cells, no two sharing a content or a style "
+        "(seed %d): every take of them is the heldout split, and no training sees them"
+        % (len(held), seed),
+    )
+    return Source(mocap.NAME, skel, texts, frames, splits, windows, info)
 
 
 def source(
@@ -206,11 +268,21 @@ def source(
     frames: int = FRAMES,
     seed: int = 0,
     progress: bool = False,
+    prompts: bool = False,
 ) -> Source:
-    """The mocap source of data_dir (a Bandai Namco Research layout), or the procedural one if None."""
+    """The mocap source of data_dir (a Bandai Namco Research layout), or the procedural one if None.
+
+    prompts: the text-to-motion setting: labels are (content, style) prompts
+    (``text.prompt``, index content * styles + style), and a fourth split 'heldout' holds the
+    HELDOUT compositions that the train / val / test splits leave out.
+    """
     if data_dir is None:
+        if prompts:
+            raise ValueError(
+                "the prompt setting needs --data DIR (real motion capture)"
+            )
         return _procedural(frames)
-    return _mocap(data_dir, frames, seed, progress)
+    return _mocap(data_dir, frames, seed, progress, prompts)
 
 
 def summary(root: str) -> str:
