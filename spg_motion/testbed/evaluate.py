@@ -20,6 +20,7 @@ import json
 import math
 import os
 import subprocess
+import sys
 import time
 from typing import Dict, List, Optional
 
@@ -29,7 +30,7 @@ from tqdm import tqdm
 
 from spg_motion.adapters.mdm import disable_spg, enable_spg
 from spg_motion import compare
-from spg_motion.testbed import data, features, metrics
+from spg_motion.testbed import data, features, metrics, text
 from spg_motion.testbed.model import load, make_diffusion
 from spg_motion.testbed.train import CHECKPOINT, from_model, model_mask
 from spg_motion.verify.minidiffusion import CFG
@@ -55,6 +56,7 @@ LABELS = (
     "speed (m/s)",
     "accel (m/s^2)",
 )
+THREE_DIGITS = ("accuracy", "skating", "r1", "r2", "r3", "matching")  # digits shown
 CFG_SCALE = 2.5  # MDM's (the paper's 1.5)
 # SG's delta t = 40 of a 1000-step model: the cosine schedule is a function of t / T, so 40 of
 # 1000 steps is the same noise-level shift as 2 of the testbed's 50.
@@ -150,6 +152,11 @@ class Guided(torch.nn.Module):
     def forward(self, x, ts, y):
         m, s = self.model, self.spec
         x0 = m(x, ts, y)
+        if s["method"] == "icg" and compare.find(m, "cond_mode") == "text":
+            # MDM's text ICG: the prompt's encoding replaced by noise of its scale
+            weak = lambda y_: m(x, ts, y_)  # noqa: E731
+            other = lambda: compare.icg_condition(m, y)  # noqa: E731
+            return compare.icg(weak, x0, s["scale"], other)
         if s["method"] == "icg":
             weak = lambda c: m(x, ts, dict(y, action=c))  # noqa: E731
             labels = lambda: compare.random_labels(
@@ -165,8 +172,23 @@ class Guided(torch.nn.Module):
         )
 
 
+def condition(model, src, labels) -> dict:
+    """y's condition of clips with these labels: {'action': [N]}, or for a text model (cond_mode
+    'text') the prompts' word ids and their encoding {'text': [N, W], 'text_embed': [N, E]}.
+    """
+    if compare.find(model, "cond_mode") != "text":
+        return {"action": torch.as_tensor(labels)}
+    vocab = compare.find(model, "config")["vocab"]
+    tokens = text.tokenize([src.actions[int(l)] for l in labels], vocab)
+    with torch.no_grad():
+        return {
+            "text": tokens,
+            "text_embed": compare.find(model, "encode_text")(tokens),
+        }
+
+
 def sample(model, diffusion, src, labels, lengths, seed: int, spec: dict, mean, std):
-    """Decoded joints [N, T, J, 3] of one DDPM run of spec (method, scale, kernel, shift, cfg, stop)."""
+    """Decoded joints [N, T, J, 3] of one DDPM run of spec (method, scale, kernel, shift, cfg, start, stop)."""
     method = spec.get("method")
     net = CFG(model) if spec.get("cfg") else model
     if method in ("spg", "spg_posterior_noise"):
@@ -175,17 +197,18 @@ def sample(model, diffusion, src, labels, lengths, seed: int, spec: dict, mean, 
             diffusion,
             spec["scale"],
             spec["kernel"],
+            start=spec.get("start", 0.0),
             stop=spec.get("stop", 1.0),
             noise=noise,
         )
     elif method is not None:
         net = Guided(net, diffusion, spec, len(src.actions))
     n = len(labels)
-    y = {
-        "action": torch.as_tensor(labels),
-        "scale": torch.full((n,), float(spec.get("cfg", 0.0))),
-        "mask": model_mask(lengths, src.frames),
-    }
+    y = condition(model, src, labels)
+    y.update(
+        scale=torch.full((n,), float(spec.get("cfg", 0.0))),
+        mask=model_mask(lengths, src.frames),
+    )
     shape = (n, src.skeleton.n_features, 1, src.frames)
     torch.manual_seed(seed)
     try:
@@ -269,39 +292,51 @@ T975.update(
 )
 
 
-def _markdown(first: str, rows: Dict[str, dict], signed: bool = False) -> str:
-    """Markdown table: one row per name, mean +- 95% half-width of each metric's per-seed values."""
-    lines = ["| %s | %s |" % (first, " | ".join(LABELS))]
-    lines.append("|" + " --- |" * (len(LABELS) + 1))
+def _markdown(
+    first: str,
+    rows: Dict[str, dict],
+    signed: bool = False,
+    metrics_: tuple = METRICS,
+    labels: tuple = LABELS,
+) -> str:
+    """Markdown table: one row per name, mean +- 95% half-width of each metric's per-seed values
+    (metrics_: their keys, labels: the column heads)."""
+    lines = ["| %s | %s |" % (first, " | ".join(labels))]
+    lines.append("|" + " --- |" * (len(labels) + 1))
     for name, r in rows.items():
         cells = []
-        for k in METRICS:
+        for k in metrics_:
             m, h = interval(r[k])
-            digits = 3 if k in ("accuracy", "skating") else 2
+            digits = 3 if k in THREE_DIGITS else 2
             cell = ("%+.*f" if signed else "%.*f") % (digits, m)
             cells.append(cell + ("" if math.isnan(h) else " ± %.*f" % (digits, h)))
         lines.append("| %s | %s |" % (name, " | ".join(cells)))
     return "\n".join(lines)
 
 
-def table(rows: Dict[str, dict], names: Optional[Dict[str, str]] = None) -> str:
-    """Markdown table: one row per method (names: key -> label)."""
+def table(
+    rows: Dict[str, dict], names: Optional[Dict[str, str]] = None, **columns
+) -> str:
+    """Markdown table: one row per method (names: key -> label; columns: _markdown's metrics_, labels)."""
     names = names or {}
-    return _markdown("method", {names.get(k, k): v for k, v in rows.items()})
+    return _markdown("method", {names.get(k, k): v for k, v in rows.items()}, **columns)
 
 
-def paired(rows: Dict[str, dict], pairs, names: Optional[Dict[str, str]] = None) -> str:
+def paired(
+    rows: Dict[str, dict], pairs, names: Optional[Dict[str, str]] = None, **columns
+) -> str:
     """Markdown table of per-seed differences b - a for each (a, b) of row keys."""
     names = names or {}
+    keys = columns.get("metrics_", METRICS)
     diffs = {
         "%s − %s"
         % (names.get(b, b), names.get(a, a)): {
-            k: np.subtract(rows[b][k], rows[a][k]).tolist() for k in METRICS
+            k: np.subtract(rows[b][k], rows[a][k]).tolist() for k in keys
         }
         for a, b in pairs
         if a in rows and b in rows
     }
-    return _markdown("difference (same seeds and noise)", diffs, signed=True)
+    return _markdown("difference (same seeds and noise)", diffs, signed=True, **columns)
 
 
 # ---------------------------------------------------------------- figures
@@ -454,6 +489,27 @@ def motion_clips(model, diffusion, src, mean, std, action: int = 0, seed: int = 
     return out
 
 
+def draw_pose(ax, xy: np.ndarray, root: np.ndarray, top: float, skel, lw: float = 2):
+    """One stick figure: screen joints xy [J, 2] (_project), ground marks around root [3] (world)."""
+    left = {j for j, n in enumerate(skel.names) if features._side(n) == "l"}
+    for g in np.arange(
+        -3, 3.01, 0.5
+    ):  # ground marks at fixed world x, z: they show speed and skating
+        for h in np.arange(-3, 3.01, 0.5):
+            rel = np.array([g - (root[0] % 0.5), 0.0, h - (root[2] % 0.5)])
+            sx = rel[0] * np.cos(np.radians(45)) - rel[2] * np.sin(np.radians(45))
+            if abs(sx) < 0.9:
+                ax.plot(sx, -0.02 + 0.02 * rel[2], ".", color="0.8", ms=2)
+    for j, p in enumerate(skel.parents):
+        if p >= 0:
+            color = "C3" if j in left else "C0"
+            ax.plot(xy[[p, j], 0], xy[[p, j], 1], "-", color=color, lw=lw)
+    ax.set_xlim(-0.9, 0.9)
+    ax.set_ylim(-0.1, top)
+    ax.set_aspect("equal")
+    ax.axis("off")
+
+
 def motion_picture(clips: Dict[str, np.ndarray], src, gif_path: str, strip_path: str):
     """A stick-figure GIF of the clips side by side (20 fps) and a still strip of 6 frames each."""
     from matplotlib.animation import FuncAnimation, PillowWriter
@@ -462,8 +518,6 @@ def motion_picture(clips: Dict[str, np.ndarray], src, gif_path: str, strip_path:
     skel = src.skeleton
     names = {"real": "real take"}
     names.update({k: MAIN[k][0] for k in PICTURE[1:]})
-    bones = [(j, p) for j, p in enumerate(skel.parents) if p >= 0]
-    left = {j for j, n in enumerate(skel.names) if features._side(n) == "l"}
     screens = {k: _project(v, v[:, 0]) for k, v in clips.items()}
     roots = {k: v[:, 0] for k, v in clips.items()}
     top = max(float(v[..., 1].max()) for v in screens.values()) + 0.1
@@ -471,21 +525,7 @@ def motion_picture(clips: Dict[str, np.ndarray], src, gif_path: str, strip_path:
     def draw(ax, key, f):
         xy = screens[key][min(f, len(screens[key]) - 1)]
         r = roots[key][min(f, len(roots[key]) - 1)]
-        for g in np.arange(
-            -3, 3.01, 0.5
-        ):  # ground marks at fixed world x, z: they show speed and skating
-            for h in np.arange(-3, 3.01, 0.5):
-                rel = np.array([g - (r[0] % 0.5), 0.0, h - (r[2] % 0.5)])
-                sx = rel[0] * np.cos(np.radians(45)) - rel[2] * np.sin(np.radians(45))
-                if abs(sx) < 0.9:
-                    ax.plot(sx, -0.02 + 0.02 * rel[2], ".", color="0.8", ms=2)
-        for j, p in bones:
-            color = "C3" if j in left else "C0"
-            ax.plot(xy[[p, j], 0], xy[[p, j], 1], "-", color=color, lw=2)
-        ax.set_xlim(-0.9, 0.9)
-        ax.set_ylim(-0.1, top)
-        ax.set_aspect("equal")
-        ax.axis("off")
+        draw_pose(ax, xy, r, top, skel)
 
     keys = list(clips)
     frames = max(len(v) for v in clips.values())
@@ -520,9 +560,23 @@ def motion_picture(clips: Dict[str, np.ndarray], src, gif_path: str, strip_path:
 # ---------------------------------------------------------------- main
 
 
+class _Parser(argparse.ArgumentParser):
+    """argparse, handing a command line with --prompts to the prompt setting's parser."""
+
+    def parse_args(self, args=None, namespace=None):
+        args = sys.argv[1:] if args is None else list(args)
+        if "--prompts" not in args:
+            return super().parse_args(args, namespace)
+        from spg_motion.testbed import prompts
+
+        a = prompts.parser().parse_args([x for x in args if x != "--prompts"])
+        a.prompts = True
+        return a
+
+
 def parser() -> argparse.ArgumentParser:
-    """The command line of python -m spg_motion.testbed.evaluate."""
-    p = argparse.ArgumentParser(
+    """The command line of python -m spg_motion.testbed.evaluate (--prompts: prompts.parser's)."""
+    p = _Parser(
         prog="python -m spg_motion.testbed.evaluate", description=__doc__.split("\n")[0]
     )
     p.add_argument(
@@ -545,6 +599,11 @@ def parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--threads", type=int, default=2)
     p.add_argument("--quick", action="store_true", help="a tiny run, for the tests")
+    p.add_argument(
+        "--prompts",
+        action="store_true",
+        help="the prompt setting (Table 2's rows, two model sizes): see --prompts --help",
+    )
     p.add_argument("--no-figures", action="store_true")
     return p
 
@@ -601,6 +660,11 @@ def load_source(checkpoint_meta: dict, data_dir: Optional[str]) -> data.Source:
 
 
 def main(argv: Optional[List[str]] = None):
+    argv = sys.argv[1:] if argv is None else list(argv)
+    if "--prompts" in argv:  # the text-to-motion setting: its own command line
+        from spg_motion.testbed import prompts
+
+        return prompts.main([x for x in argv if x != "--prompts"])
     p = parser()
     a = p.parse_args(argv)
     if a.quick:
