@@ -338,14 +338,37 @@ def summary(root: str) -> str:
     return "\n".join(lines)
 
 
+def prompt_summary(root: str) -> str:
+    """What python -m spg_motion.testbed.data --prompts prints: prompts, held-out ones, splits."""
+    src = source(root, prompts=True)
+    held = set(src.info["heldout"])
+    lines = ["%d prompts (words: %s)" % (len(src.actions), " ".join(text.vocabulary(src.actions)))]  # fmt: skip
+    lines.append("held out of every training split: %s" % "; ".join(sorted(held)))
+    lines.append(
+        "splits: "
+        + ", ".join(
+            "%s %d takes (%d prompts)" % (s, len(c.labels), len(set(c.labels.tolist())))
+            for s, c in src.splits.items()
+        )
+    )
+    return "\n".join(lines)
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(
         prog="python -m spg_motion.testbed.data", description=__doc__.split("\n")[0]
     )
     p.add_argument("--data", required=True, help="a dataset directory (data/, cfg/)")
+    p.add_argument(
+        "--prompts",
+        action="store_true",
+        help="also the prompt setting's prompts and splits",
+    )
     a = p.parse_args(argv)
     try:
         print(summary(a.data))
+        if a.prompts:
+            print(prompt_summary(a.data))
     except ValueError as e:
         print("error: %s" % e)
         return 1

@@ -145,7 +145,11 @@ class Denoiser(nn.Module):
         h = self.inp(x[:, :, 0].permute(2, 0, 1))  # [T, B, d]
         h = torch.cat([cond[None], h], dim=0) + self.pos[: frames + 1]
         h = self.encoder(h, src_key_padding_mask=pad)[1:]
-        return self.out(h).permute(1, 2, 0)[:, :, None]
+        out = self.out(h).permute(1, 2, 0)[:, :, None]
+        # The text model returns x0 contiguous: the sampler's randn_like then takes torch's
+        # fast path (5x). The action model keeps its layout, on which randn_like's numbers
+        # depend, so that its shipped results stay as they are.
+        return out.contiguous() if self.cond_mode == "text" else out
 
     def encode_text(self, tokens: torch.Tensor) -> torch.Tensor:
         """Word ids [B, W] -> the prompt's encoding [B, TEXT_WIDTH] (y['text_embed'])."""

@@ -22,7 +22,7 @@ are ``evaluate.sample``'s. For each model size (``--size``), the parts (``--part
   unconditional one, and the conditional prediction itself, decoded and scored as samples).
 
 Each part writes ``OUT/SIZE_PART.json`` (no machine paths; commit, threads and minutes); then
-``table.md`` and the figures (``fig_eps.png``, ``motion.gif``, ``motion_strip.png``) are made from
+``table.md`` and the figures (``fig_eps.png``, ``motion.gif``, ``motion_strip_1.png`` ...) are made from
 every part file present.
 """
 
@@ -91,9 +91,10 @@ LABELS = (
 )  # fmt: skip
 COLUMNS = dict(metrics_=t2m.METRICS, labels=LABELS)
 
-# Run sizes per model size: seeds, test clips and held-out clips per run (sized for the time
-# two shared CPU threads have: the large model's step costs ~3x the small one's).
-RUNS = {"small": (10, 130, 40), "large": (10, 130, 40)}
+# Run sizes per model size: seeds, test clips (2 of each of the 65 test prompts) and held-out
+# clips (4 of each of the 5) per run; one size for both models, so that their FIDs share the
+# bias of n; sized for the time two shared CPU threads have (the large model's step costs ~4x).
+RUNS = {"small": (10, 130, 20), "large": (10, 130, 20)}
 VAL = (1, 130)  # validation seeds, clips (the small model's tuning)
 WEAK_STEP = 48  # Table 1's early step: the second of 49..0
 
@@ -114,8 +115,8 @@ GRID = {  # each method's validation grid (Table 7's point included); small, for
 
 
 def spec_name(spec: dict) -> str:
-    """evaluate.spec_name, with SPG's start."""
-    name = evaluate.spec_name(spec)
+    """evaluate.spec_name, with SPG's start ('cfg1.5' for CFG alone)."""
+    name = evaluate.spec_name(spec).replace(" none", "")
     return name + (" from%g" % spec["start"] if spec.get("start", 0.0) else "")
 
 
@@ -515,7 +516,16 @@ def size_tables(size: str, parts: Dict[str, dict]) -> List[str]:
             "icg": "ICG's weak term g(x_t, c~)",
             "spg": "SPG's weak term g(x~_t, c), k=5",
         }
+        paper = [
+            "| weak term | FID | matching | R precision |",
+            "| --- | --- | --- | --- |",
+        ]
+        paper += [
+            "| %s | %g | %g | %g |" % ((wl[k],) + v) for k, v in PAPER_WEAK.items()
+        ]
         out += [
+            "The paper's Table 1 (MDM, HumanML3D, 5 repetitions):",
+            "\n".join(paper),
             "Table 1: the weak terms alone at step t=%d (the second of 49..0), %d seeds of %d test clips:"
             % (r["weak_step"], len(r["seeds"]), r["n"]),
             evaluate.table(weak, wl, **COLUMNS),
@@ -585,10 +595,11 @@ def render(out_dir: str) -> str:
 # ---------------------------------------------------------------- figures
 
 PICTURE = ("real", "none", "spg", "cfg", "cfg_spg")  # the panels of every prompt
+# two test prompts and a held-out composition (its real take from the heldout split)
 PICTURE_PROMPTS = (
-    "walk turn left, elderly",
     "run, active",
-    "wave both hands, feminine",
+    "raise up both hands, feminine",
+    "walk turn left, elderly",
 )
 
 
@@ -617,19 +628,19 @@ def eps_figure(found, path: str) -> None:
         for ax in axes[:, c]:
             ax.set_xlabel("sampling step (1 = pure noise)", fontsize=10)
             ax.grid(alpha=0.3)
-        axes[0, c].legend(fontsize=8)
+        axes[0, c].legend(fontsize=9)
     fig.tight_layout()
     fig.savefig(path, dpi=90)
     plt.close(fig)
 
 
 def picture_clips(ctx: Context, seed: int = 0) -> Dict[str, Dict[str, np.ndarray]]:
-    """{prompt: {panel: joints [T, J, 3]}}: the first test take of each PICTURE_PROMPTS prompt and
+    """{prompt: {panel: joints [T, J, 3]}}: the first test (or held-out) take of each PICTURE_PROMPTS prompt and
     samples of that prompt and length, every row from the same seed (the same noise)."""
-    src, test = ctx.src, ctx.src.splits["test"]
-    out = {}
+    src, out = ctx.src, {}
     for p in PICTURE_PROMPTS:
         label = src.actions.index(p)
+        test = src.splits["heldout" if p in src.info["heldout"] else "test"]
         i = int(np.nonzero(test.labels == label)[0][0])
         n = int(test.lengths[i])
         clips = {"real": features.decode(test.feats[i : i + 1], src.skeleton)[0, :n]}
@@ -639,8 +650,11 @@ def picture_clips(ctx: Context, seed: int = 0) -> Dict[str, Dict[str, np.ndarray
     return out
 
 
-def pictures(prompts_clips, skel, gif_path: str, strip_path: str, size: str) -> None:
-    """motion.gif (a row per prompt, a panel per PICTURE row, 10 fps) and motion_strip.png (5 frames a panel)."""
+def pictures(
+    prompts_clips, skel, gif_path: str, strip_path: str, size: str, heldout=()
+) -> None:
+    """motion.gif (a row per prompt, a panel per PICTURE row, 10 fps) and a strip per prompt
+    (strip_path % 1, 2, ...: a row per PICTURE row, 5 frames)."""
     from matplotlib.animation import FuncAnimation, PillowWriter
 
     plt = evaluate._pyplot()
@@ -678,23 +692,20 @@ def pictures(prompts_clips, skel, gif_path: str, strip_path: str, size: str) -> 
     plt.close(fig)
 
     cols = 5
-    fig, axes = plt.subplots(len(keys), cols * len(prompts_), figsize=(1.5 * cols * len(prompts_), 1.9 * len(keys)), squeeze=False)  # fmt: skip
     for g, p in enumerate(prompts_):
+        fig, axes = plt.subplots(len(keys), cols, figsize=(1.75 * cols, 1.95 * len(keys)), squeeze=False)  # fmt: skip
         for r, k in enumerate(keys):
             n = len(prompts_clips[p][k])
             for c in range(cols):
                 f = int(round(c * (n - 1) / (cols - 1)))
-                ax = axes[r, g * cols + c]
-                draw(ax, p, k, f)
-                if r == 0:
-                    ax.set_title(("'%s'\n" % p if c == 0 else "\n") + "%.1f s" % (f / skel.fps), fontsize=11, loc="left" if c == 0 else "center")  # fmt: skip
-            axes[r, g * cols].text(
-                -0.9, top, label[k].split(" (")[0], fontsize=11, va="top"
-            )
-    fig.suptitle("%s model: the same seed and noise in every row" % size, fontsize=12)
-    fig.tight_layout()
-    fig.savefig(strip_path, dpi=80)
-    plt.close(fig)
+                draw(axes[r, c], p, k, f)
+                axes[r, c].set_title("%.1f s" % (f / skel.fps), fontsize=10)
+            axes[r, 0].text(-0.9, top, label[k].split(" (")[0], fontsize=12, va="top")
+        held = " (a held-out composition)" if p in heldout else ""
+        fig.suptitle("'%s'%s, %s model: the same seed and noise in every row" % (p, held, size), fontsize=12)  # fmt: skip
+        fig.tight_layout()
+        fig.savefig(strip_path % (g + 1), dpi=90)
+        plt.close(fig)
 
 
 # ---------------------------------------------------------------- main
@@ -807,7 +818,8 @@ def main(argv=None):
             picture_clips(contexts[size]),
             src.skeleton,
             os.path.join(a.out, "motion.gif"),
-            os.path.join(a.out, "motion_strip.png"),
+            os.path.join(a.out, "motion_strip_%d.png"),
             size,
+            heldout=src.info["heldout"],
         )
     return results(a.out)
