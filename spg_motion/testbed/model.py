@@ -146,10 +146,12 @@ class Denoiser(nn.Module):
         h = torch.cat([cond[None], h], dim=0) + self.pos[: frames + 1]
         h = self.encoder(h, src_key_padding_mask=pad)[1:]
         out = self.out(h).permute(1, 2, 0)[:, :, None]
-        # The text model returns x0 contiguous: the sampler's randn_like then takes torch's
-        # fast path (5x). The action model keeps its layout, on which randn_like's numbers
-        # depend, so that its shipped results stay as they are.
-        return out.contiguous() if self.cond_mode == "text" else out
+        # The text model samples (eval mode) with x0 contiguous: the sampler's randn_like then
+        # takes torch's fast path (5x). Training, and the action model, keep the layout (on
+        # which randn_like's numbers and the loss's summation order depend), so that the
+        # shipped checkpoints and results stay as they are.
+        text = self.cond_mode == "text" and not self.training
+        return out.contiguous() if text else out
 
     def encode_text(self, tokens: torch.Tensor) -> torch.Tensor:
         """Word ids [B, W] -> the prompt's encoding [B, TEXT_WIDTH] (y['text_embed'])."""
