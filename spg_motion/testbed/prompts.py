@@ -805,8 +805,8 @@ def main(argv=None):
                 result = part_diagnostics(ctx, seeds, n)
             chunk = "@%d-%d" % (seeds[0], seeds[-1] + 1) if a.seed_range and part in ("main", "tuned") else ""  # fmt: skip
             write(os.path.join(a.out, "%s_%s%s.json" % (size, part, chunk)), ctx, part, result, a, t0, commit)  # fmt: skip
-        if a.seed_range:
-            return None  # a chunk: merged and rendered by --render
+    if a.seed_range or (not a.render and set(parts) != set(PARTS)):
+        return None  # a chunk or some parts: merged and rendered by --render
     results(a.out, merge=True)
     text = render(a.out)
     print(text)
