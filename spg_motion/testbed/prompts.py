@@ -91,11 +91,12 @@ LABELS = (
 )  # fmt: skip
 COLUMNS = dict(metrics_=t2m.METRICS, labels=LABELS)
 
-# Run sizes per model size: seeds, test clips (2 of each of the 65 test prompts) and held-out
-# clips (4 of each of the 5) per run; one size for both models, so that their FIDs share the
-# bias of n; sized for the time two shared CPU threads have (the large model's step costs ~4x).
-RUNS = {"small": (10, 130, 20), "large": (10, 130, 20)}
-VAL = (1, 130)  # validation seeds, clips (the small model's tuning)
+# Run sizes per model size: seeds, test clips (the 65 test prompts, 35 of them twice) and
+# held-out clips (4 of each of the 5) per run; one size for both models, so that their FIDs
+# share the bias of n; sized for the time two shared CPU threads have (the large model's step
+# costs ~4x the small one's, and the machine's other work took most of both cores).
+RUNS = {"small": (10, 100, 20), "large": (10, 100, 20)}
+VAL = (1, 100)  # validation seeds, clips (the small model's tuning)
 WEAK_STEP = 48  # Table 1's early step: the second of 49..0
 
 
