@@ -243,3 +243,87 @@ def test_resuming_another_run_names_the_argument(prompt_source, tmp_path, capsys
     with pytest.raises(SystemExit):
         train.main(_train_args(root, b, "--resume", "--ff", "48"))
     assert "--ff 48 (state: 32)" in capsys.readouterr().err
+
+
+# ---------------------------------------------------------------- the shipped results
+
+
+def _shipped(size, part):
+    path = os.path.join(OUT, "%s_%s.json" % (size, part))
+    return json.load(open(path))
+
+
+def test_shipped_prompt_results_have_both_sizes_every_row_and_no_machine_path():
+    for size in prompts.SIZES:
+        res = _shipped(size, "main")
+        rows = res["result"]["rows"]
+        assert set(rows["test"]) == set(prompts.MAIN) | {"real"}
+        assert set(rows["heldout"]) == set(prompts.MAIN)
+        for split in rows.values():
+            for row in split.values():
+                assert set(row) == set(t2m.METRICS) and len(row["fid"]) >= 10
+        assert res["result"]["settings"] == {k: s for k, (_, s) in prompts.MAIN.items()}
+        real = res["result"]["evaluator_real"]
+        assert real["test"]["r3"] > 0.9 and real["test"]["shuffled_r3"] < 0.2
+        assert res["data"]["name"] == "Bandai-Namco-Research-Motiondataset-2"
+        assert (
+            res["data"]["license"] == "CC BY-NC 4.0"
+            and len(res["data"]["heldout"]) == 5
+        )
+        assert "diagnostics" in prompts.results(OUT)[size]
+    small, large = (_shipped(s, "main")["parameters"] for s in prompts.SIZES)
+    assert large >= 4 * small
+    assert prompts.MAIN["spg"][1] == dict(method="spg", scale=0.3, kernel=5)
+    assert (
+        prompts.MAIN["icg"][1]["scale"] == 1.5
+        and prompts.MAIN["cfg_icg"][1]["scale"] == 1.0
+    )
+    assert prompts.MAIN["sg"][1] == dict(method="sg", scale=0.7, shift=1)
+    for name in os.listdir(OUT):
+        if name.endswith((".json", ".md")):
+            text_ = open(os.path.join(OUT, name)).read()
+            for prefix in ("/work/", "/tmp/", "/root/", "/home/"):
+                assert prefix not in text_, (name, prefix)
+    tune = prompts.results(OUT)["small"].get("tune")
+    if tune:  # every tuned setting is a grid point, chosen by the lowest validation FID
+        for key, t in tune["result"]["tuned"].items():
+            names = tune["result"]["grid"][key]
+            val = tune["result"]["validation"]
+            assert t["name"] in names
+            assert t["fid"] == pytest.approx(
+                min(np.mean(val[n_]["fid"]) for n_ in names)
+            )
+    for size, path in train.PROMPT_CHECKPOINTS.items():
+        meta = tbmodel.load_weights(path)["meta"]
+        assert meta["data"] == _shipped(size, "main")["data"] and meta["size"] == size
+
+
+def test_the_shipped_evaluator_separates_real_from_shuffled_pairs(
+    real_root,
+):  # noqa: F811
+    ev, meta = t2m.load()
+    src = data.source(real_root, prompts=True)
+    assert src.info == meta["data"]
+    for split in ("test", "heldout"):
+        got = t2m.real_retrieval(ev, src, split)
+        assert got["r3"] > 0.9 and got["shuffled_r3"] < 0.2, (split, got)
+        assert got["matching"] * 3 < got["shuffled_matching"], (split, got)
+        for k, v in meta["real"][split].items():
+            assert got[k] == pytest.approx(v, abs=1e-6), (split, k)
+
+
+def test_shipped_checkpoints_reproduce_the_shipped_prompt_rows(real_root):  # noqa: F811
+    """Seed 0 of a few rows of each size, from the shipped checkpoints on the real data, equal the results files."""
+    ev, meta = t2m.load()
+    src = data.source(real_root, prompts=True)
+    torch.set_num_threads(1)
+    for size, keys in (("small", ["none", "spg", "cfg_spg"]), ("large", ["spg"])):
+        shipped = _shipped(size, "main")["result"]
+        ctx = prompts.Context(size, train.PROMPT_CHECKPOINTS[size], src, ev)
+        specs = {k: shipped["settings"][k] for k in keys}
+        got = prompts.run(ctx, specs, [0], shipped["n"], shipped["heldout_n"], "check")
+        for split in ("test", "heldout"):
+            for k in keys:
+                for metric, v in got[split][k].items():
+                    want = shipped["rows"][split][k][metric][0]
+                    assert v[0] == pytest.approx(want, rel=1e-3, abs=1e-3), (size, split, k, metric)  # fmt: skip
