@@ -507,6 +507,20 @@ def size_tables(size: str, parts: Dict[str, dict]) -> List[str]:
                 **COLUMNS,
             ),
         ]
+    elif tune:  # the validation choice alone (its test rows not run)
+        r, val = tune["result"], tune["result"]["validation"]
+        lines = ["| method | tuned setting | validation FID | at Table 7's setting |",
+                 "| --- | --- | --- | --- |"]  # fmt: skip
+        for key, t in r["tuned"].items():
+            main_name = spec_name(MAIN[key][1])
+            at = float(np.mean(val[main_name]["fid"])) if main_name in val else None
+            lines.append("| %s | %s | %.3f | %s |" % (
+                label[key], t["name"], t["fid"], "-" if at is None else "%.3f" % at))  # fmt: skip
+        out += [
+            "Tuned on validation (%d seed(s) of %d clips; `none` there: FID %.3f); the tuned settings' test rows were not run:"
+            % (len(val["seeds"]), val["n"], float(np.mean(val["none"]["fid"]))),
+            "\n".join(lines),
+        ]  # fmt: skip
     diag = parts.get("diagnostics")
     if diag:
         r = diag["result"]
