@@ -812,9 +812,13 @@ def main(argv=None):
                 val_seeds = list(range(100, 100 + a.val_seeds))
                 result = part_tune(ctx, val_seeds, a.val_n)
             elif part == "tuned":
-                tune = results(a.out).get(size, {}).get("tune")
-                if tune is None:
+                path = os.path.join(a.out, "%s_tune.json" % size)
+                if not os.path.exists(
+                    path
+                ):  # only this file: other parts may be chunks in progress
                     p.error("--parts tuned needs %s_tune.json in %s (run --parts tune)" % (size, a.out))  # fmt: skip
+                with open(path) as f:
+                    tune = json.load(f)
                 result = part_tuned(ctx, tune["result"]["tuned"], seeds, n, n_held)
             else:
                 result = part_diagnostics(ctx, seeds, n)
