@@ -485,7 +485,10 @@ def size_tables(size: str, parts: Dict[str, dict]) -> List[str]:
     tune, tested = parts.get("tune"), parts.get("tuned")
     if tune and tested and main:
         r = tune["result"]
-        rows = dict(main["result"]["rows"]["test"])
+        n_t = len(
+            tested["result"]["seeds"]
+        )  # the main rows' first n_t seeds are the same runs
+        rows = {k: {m: v[:n_t] for m, v in row.items()} for k, row in main["result"]["rows"]["test"].items()}  # fmt: skip
         rows.update(tested["result"]["rows"].get("test", {}))
         tuned_names = dict(label)
         for key, t in r["tuned"].items():
@@ -496,8 +499,13 @@ def size_tables(size: str, parts: Dict[str, dict]) -> List[str]:
         keys = [k + "_tuned" for k in r["tuned"]]
         val = r["validation"]
         out += [
-            "Tuned on validation (%d seed(s) of %d clips; `none` there: FID %.3f), on the test split:"
-            % (len(val["seeds"]), val["n"], float(np.mean(val["none"]["fid"]))),
+            "Tuned on validation (%d seed(s) of %d clips; `none` there: FID %.3f), on the test split (seeds 0 to %d, paired with the main rows' runs of those seeds):"
+            % (
+                len(val["seeds"]),
+                val["n"],
+                float(np.mean(val["none"]["fid"])),
+                n_t - 1,
+            ),
             evaluate.table({k: rows[k] for k in keys}, tuned_names, **COLUMNS),
             evaluate.paired(
                 rows,
