@@ -41,6 +41,7 @@ from tqdm import tqdm
 import spg_core
 
 from spg_motion import compare
+from spg_motion.reproduce import paper
 from spg_motion.testbed import data, evaluate, features, t2m
 from spg_motion.testbed.model import load, make_diffusion
 from spg_motion.testbed.train import PROMPT_CHECKPOINTS, from_model, model_mask
@@ -63,17 +64,11 @@ MAIN = {
     "cfg_sg": ("CFG + SG (s=1.0, δt=20)", dict(method="sg", scale=1.0, shift=SG20, cfg=CFG)),
     "cfg_spg": ("CFG + SPG (s=0.3, k=5)", dict(SPG, cfg=CFG)),
 }  # fmt: skip
-# The paper's Table 2, MDM on HumanML3D: FID, matching score, R precision (top 3), diversity, MM.
+# The paper's Table 2, MDM on HumanML3D (reproduce.paper's transcription, 'gt' as 'real'): FID,
+# matching score, R precision (top 3), diversity, multimodality (None: not printed).
 PAPER = {
-    "real": (0.007, 2.920, 0.804, 9.348, None),
-    "none": (0.714, 3.738, 0.676, 9.691, 3.129),
-    "icg": (0.607, 3.534, 0.716, 9.775, 2.766),
-    "sg": (0.457, 3.745, 0.672, 9.504, 3.300),
-    "spg": (0.192, 3.618, 0.688, 9.542, 3.235),
-    "cfg": (0.532, 3.309, 0.752, 10.001, 2.172),
-    "cfg_icg": (0.527, 3.318, 0.750, 9.962, 2.139),
-    "cfg_sg": (0.426, 3.347, 0.740, 9.889, 2.353),
-    "cfg_spg": (0.271, 3.244, 0.763, 9.913, 2.271),
+    ("real" if row == "gt" else row): tuple(cols.get(c) for c in paper.T2M)
+    for row, cols in paper.PAPER["mdm-humanml3d"].items()
 }
 PAPER_COLUMNS = ("fid", "matching", "r3", "diversity", "multimodality")
 # The paper's Table 1 (MDM, HumanML3D, 5 repetitions): FID, matching score, R precision.
@@ -447,9 +442,9 @@ def beside_paper(found: Dict[str, Dict[str, dict]]) -> str:
         % " | ".join("%s (paper · %s)" % (h, " · ".join(sizes)) for h in heads),
         "|" + " --- |" * (len(heads) + 1),
     ]
-    for key, paper in PAPER.items():
+    for key, printed in PAPER.items():
         cells = []
-        for c, (metric, value) in enumerate(zip(PAPER_COLUMNS, paper)):
+        for c, (metric, value) in enumerate(zip(PAPER_COLUMNS, printed)):
             ours = []
             for s in sizes:
                 row = found[s]["main"]["result"]["rows"]["test"].get(key)
