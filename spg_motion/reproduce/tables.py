@@ -344,9 +344,8 @@ TABLES = {
             title="MDM, action-to-motion, UESTC",
             model="./save/uestc/model000950000.pt",
             **_A2M_FULL,
-            loader=(
-                "test",
-            ),  # stgcn_eval.py: metrics per split, fid_gen_test etc.; the test split
+            # stgcn_eval.py: metrics per split (fid_gen_test etc.); the test split
+            loader=("test",),
             gt_loader="",
             metrics=tuple((k + "_gen", c) for k, c in A2M_METRICS),
             settings="Table 7, MDM A2M (one row for HumanAct12 and UESTC), every row",
