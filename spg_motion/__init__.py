@@ -1,4 +1,4 @@
-"""SPG for motion diffusion around ``spg_core``: adapters, upstream patches, verification, testbed.
+"""SPG for motion diffusion around ``spg_core``: adapters, upstream patches, verification, comparison methods, paper tables, testbed.
 
 ``spg_core`` (the math) is a top-level module of its own, next to this package; it is the
 module that every patch vendors into an upstream as ``import spg_core``.

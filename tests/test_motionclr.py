@@ -4,7 +4,7 @@ The stand-in has MotionCLR's interface (``generate_batch(caption, m_lens)`` pred
 ``[B, T, C]`` with ``model.forward_with_cfg`` or ``model(...)``, then ``scheduler.step``) and
 a small DDIM scheduler with the diffusers attributes the hook reads (``alphas_cumprod``,
 ``timesteps``, ``config.prediction_type``). The reference is
-``spg_motion.verify.upstream.motionclr._reference``: that loop written out with ``spg_motion.verify.reference.spg``.
+``spg_motion.verify.upstream.motionclr._reference`` (of a case): that loop written out with ``spg_motion.verify.reference.spg``.
 """
 
 import argparse
@@ -17,6 +17,7 @@ import torch
 import _util
 import spg_core
 from spg_motion.adapters import motionclr as adapter
+from spg_motion.verify.upstream import common
 from spg_motion.verify.upstream import motionclr as mc
 
 # ---------------------------------------------------------------- stand-ins
@@ -93,8 +94,8 @@ def _run(pipe, seed=0, lens=mc.LENS):
 def test_adapter_matches_reference(pred, cfg):
     pipe = adapter.enable_spg(Pipeline(mc.MockCLR(pred, cfg), pred), 0.5, 5)
     got, calls = _run(pipe, 3)
-    want = mc._reference(pipe, 3, mc.SPG_ON)
-    assert mc._rel(got, want) < 1e-5
+    want = mc._reference(pipe, mc._case("ddim " + pred), 3)
+    assert common.scaled_err(got, want) < 1e-5
     assert calls == 2 * mc.STEPS
 
 
@@ -106,12 +107,15 @@ def test_adapter_posterior_noise_matches_reference_and_draws_nothing(pred):
     adapter.enable_spg(pipe, 0.5, 5, noise="posterior")
     got, calls = _run(pipe, 5)
     assert torch.equal(torch.randn(3), after_plain)  # SAG's noise: no random draw
-    want = mc._reference(
-        pipe, 5, dict(mc.SPG_ON, scale=0.5, kernel=5, noise="posterior")
-    )
-    assert mc._rel(got, want) < 1e-5 and calls == 2 * mc.STEPS
+    case = mc._case(
+        "ddim " + pred + " cfg", mc.SAG, "spg_posterior"
+    )  # scale 0.5, kernel 5
+    want = mc._reference(pipe, case, 5)
+    assert common.scaled_err(got, want) < 1e-5 and calls == 2 * mc.STEPS
     adapter.enable_spg(pipe, 0.5, 5)
-    assert mc._rel(_run(pipe, 5)[0], want) > 1e-3  # fresh noise is another method
+    assert (
+        common.scaled_err(_run(pipe, 5)[0], want) > 1e-3
+    )  # fresh noise is another method
     with pytest.raises(ValueError, match="noise must be one of"):
         adapter.enable_spg(pipe, 0.5, 5, noise="sag")
 
@@ -123,7 +127,8 @@ def test_adapter_interval_guides_only_those_steps():
     )
     got, calls = _run(pipe, 4)
     assert calls == mc.STEPS + 5  # steps 2, 3, 4, 5, 6 of 10
-    assert mc._rel(got, mc._reference(pipe, 4, settings)) < 1e-5
+    want = mc._reference(pipe, mc._case("ddim epsilon cfg", (0.3, 9, 0.2, 0.7)), 4)
+    assert common.scaled_err(got, want) < 1e-5
 
 
 def test_adapter_off_installs_nothing_and_disable_restores():
@@ -189,7 +194,8 @@ def test_adapter_float16_runs_and_stays_close():
     )
     got, _ = _run(half, 5)
     assert got.dtype == torch.float16 and bool(torch.isfinite(got).all())
-    assert mc._rel(got, mc._reference(half, 5, mc.SPG_ON)) < 5e-2
+    want = mc._reference(half, mc._case("ddim v_prediction cfg"), 5)
+    assert common.scaled_err(got, want) < 5e-2
 
 
 @pytest.mark.parametrize(

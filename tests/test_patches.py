@@ -10,6 +10,7 @@ import sys
 
 import pytest
 
+from spg_motion import patches
 from spg_motion.patches import COMPARE, CORE, compare_patch_files, patch_files, refresh
 from spg_motion.verify import upstream
 
@@ -59,7 +60,7 @@ def test_vendored_section_is_a_new_file_at_the_root(path):
     want = {"motiondiffuse": "text2motion/spg_core.py"}.get(name, "spg_core.py")
     sections = [s for s in refresh.split_sections(_read(path))[1] if refresh.is_core(s)]
     assert len(sections) == 1
-    assert refresh.section_path(sections[0]) == want == upstream.core_path(name)
+    assert refresh.section_path(sections[0]) == want == patches.core_path(name)
     assert b"\nnew file mode 100644\n" in sections[0]
 
 
@@ -157,7 +158,7 @@ def test_git_apply_check_on_the_pinned_checkout(path, tmp_path):
         )
     base, patched, err = upstream.prepare(name, checkout, str(tmp_path))
     assert err is None, err
-    assert _read(os.path.join(patched, upstream.core_path(name))) == _read(CORE)
+    assert _read(os.path.join(patched, patches.core_path(name))) == _read(CORE)
 
 
 # ---------------------------------------------------------------- the comparison patches (compare/NAME.patch)
@@ -182,7 +183,7 @@ def test_comparison_patch_vendors_compare_byte_identical_beside_spg_core(path):
         for s in refresh.split_sections(patch)[1]
         if refresh.is_core(s, refresh.COMPARE_NAME)
     ]
-    want = os.path.join(os.path.dirname(upstream.core_path(name)), "spg_compare.py")
+    want = os.path.join(os.path.dirname(patches.core_path(name)), "spg_compare.py")
     assert refresh.section_path(sections[0]) == want
 
 
@@ -233,7 +234,7 @@ def test_comparison_patch_applies_on_top_of_the_spg_patch(path, tmp_path):
     assert err is None, err
     tree, err = upstream.prepare_compare(name, patched, str(tmp_path))
     assert err is None, err
-    want = os.path.join(os.path.dirname(upstream.core_path(name)), "spg_compare.py")
+    want = os.path.join(os.path.dirname(patches.core_path(name)), "spg_compare.py")
     assert _read(os.path.join(tree, want)) == _read(COMPARE)
 
 

@@ -250,6 +250,8 @@ def test_upstream_condmdi_covers_the_required_checks(verified):
             "autocast",
             "adapter on unpatched == patched",
             "no extra host read",
+            "imputation loop: no extra host read",
+            "only spg_scale and spg_kernel given (no interval): every step guided",
             "flags parse",
             "flags in SamplingOptions",
             "output/log names",

@@ -32,9 +32,9 @@ CORE = "text2motion/spg_core.py"
 
 def test_patch_touches_the_sampler_trainer_scripts_and_vendors_spg_core_in_text2motion():
     assert _util.touched(NAME) == {GD, TRAINER, OPTIONS, VIS, EVAL, CORE}
-    from spg_motion.verify import upstream
+    from spg_motion import patches
 
-    assert upstream.core_path(NAME) == CORE  # where the code imports it from
+    assert patches.core_path(NAME) == CORE  # where the code imports it from
     for path in (GD, TRAINER, VIS, EVAL):
         assert not _util.lines(NAME, path, "-") or path == EVAL  # insertions only
 
@@ -347,16 +347,17 @@ def test_upstream_motiondiffuse_covers_the_required_checks(rows):
         [
             "patch applies",
             "patched tree imports its spg_core.py == project's",
-            "SPG off: patched generate/p_sample_loop/ddim_sample_loop bit-identical",
+            "SPG off: patched loops bit-identical to unpatched",
             "SPG off: same model calls as unpatched",
             "SPG on: p_sample_loop (float64 run) vs reference",
             "SPG on: ddim_sample_loop (float64 run) vs reference",
-            "SPG on: loops as they run (float32) vs reference",
+            "SPG on: loops (float32) vs reference, on the sample's scale",
             "the float32 floor",
             "SPG on: +1 model call per guided step, 0 unguided",
             "adapter on unpatched == patched (bit-identical)",
             "adapter on unpatched: same model calls as patched",
             "no extra host read",
+            "SPG on, only spg_scale and spg_kernel given (no interval): every step guided",
             "mask from length: padding content of x_T leaves real frames bit-identical",
             "control: without the length mask",
             "weak call under no_grad",

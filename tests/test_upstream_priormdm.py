@@ -293,6 +293,8 @@ def test_upstream_priormdm_covers_the_required_checks(verified):
             "adapter on unpatched == patched",
             "adapter on unpatched: same model calls",
             "no extra host read",
+            "no extra host read (patch, adapter), DoubleTake/two-person/control",
+            "only spg_scale and spg_kernel given (no interval): every step guided",
             "flags parse",
             "bad SPG flags",
             "absent SPG args",
@@ -305,7 +307,7 @@ def test_upstream_priormdm_covers_the_required_checks(verified):
             "compare: SPG with SAG's deterministic noise (float64 run) vs reference",
         ],
     )
-    assert len(verified[0]) == 40  # 22 SPG rows + 18 compare rows
+    assert len(verified[0]) == 42  # 24 SPG rows + 18 compare rows
 
 
 @needs_checkout

@@ -50,9 +50,8 @@ PATCH_DIR = os.path.dirname(os.path.abspath(__file__))
 # ``spg_core.__file__``, which inside a patched upstream is the upstream's vendored copy.
 ROOT = os.path.dirname(os.path.dirname(PATCH_DIR))
 CORE = os.path.join(ROOT, "spg_core.py")
-COMPARE = os.path.join(
-    ROOT, "spg_motion", "compare.py"
-)  # vendored by the comparison patches
+# vendored by the comparison patches
+COMPARE = os.path.join(ROOT, "spg_motion", "compare.py")
 
 
 def patch_file(name: str) -> str:
@@ -73,3 +72,19 @@ def patch_files() -> List[str]:
 def compare_patch_files() -> List[str]:
     """The paths of all spg_motion/patches/compare/*.patch, sorted."""
     return sorted(glob.glob(os.path.join(PATCH_DIR, "compare", "*.patch")))
+
+
+def core_path(name: str) -> str:
+    """Where spg_motion/patches/NAME.patch puts its copy of spg_core.py, relative to the upstream root.
+
+    The root, unless the upstream's code imports from a subfolder (MotionDiffuse: text2motion/).
+    """
+    from spg_motion.patches import refresh
+
+    try:
+        with open(patch_file(name), "rb") as f:
+            sections = refresh.split_sections(f.read())[1]
+    except OSError:
+        return "spg_core.py"
+    paths = [refresh.section_path(s) for s in sections if refresh.is_core(s)]
+    return paths[0] if paths else "spg_core.py"

@@ -274,7 +274,7 @@ def _list() -> str:
 
 def _patched(table: Table, top: str) -> Optional[str]:
     """None if the checkout has both patches' vendored files, else what is missing."""
-    from spg_motion.verify.upstream import core_path
+    from spg_motion.patches import core_path
 
     core = core_path(table.upstream)
     compare = os.path.join(os.path.dirname(core), "spg_compare.py")

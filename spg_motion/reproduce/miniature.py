@@ -561,10 +561,8 @@ def build_gmd(top: str, written: List[str]) -> None:
         lambda: parser_util.train_args(base_cls=card.motion_abs_proj10_unet_adagn_xl),
         argv,
     )
-    args.dim_mults = (
-        1.0,
-        1.0,
-    )  # a Tuple[float] field: HfArgumentParser cannot take it from argv
+    # a Tuple[float] field: HfArgumentParser cannot take it from argv
+    args.dim_mults = (1.0, 1.0)
     data = argparse.Namespace(dataset=argparse.Namespace(num_actions=1))
     model, _ = create_model_and_diffusion(args, data)
     with torch.no_grad():  # unet_zero starts the last layers at 0: every sample would be the mean

@@ -320,9 +320,8 @@ def _turn(rng, m, t):
     )
     _arms_swing(ang, u_l, _u(rng, 0.05, 0.2, m), _u(rng, 0.1, 0.4, m))
     sign = np.where(rng.uniform(size=(m, 1)) < 0.5, -1.0, 1.0)
-    pivot = 1 - np.cos(
-        4 * np.pi * (u_l - (duty - 0.5) / 2)
-    )  # 0 in double support, mean 1
+    # 0 in double support, mean 1
+    pivot = 1 - np.cos(4 * np.pi * (u_l - (duty - 0.5) / 2))
     omega = sign * _u(rng, 0.6, 1.6, m) * _ramp(t, _u(rng, 0.0, 0.4, m), 0.4) * pivot
     return ang, omega, 0 * omega, 0 * omega
 

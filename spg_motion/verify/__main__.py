@@ -49,9 +49,8 @@ def main(argv=None) -> int:
 
     import torch
 
-    torch.set_num_threads(
-        1
-    )  # the checks run tiny tensors: one thread is fastest, and stable
+    # the checks run tiny tensors: one thread is fastest, and stable
+    torch.set_num_threads(1)
     rows, t0 = [], time.time()
     if not args.upstream_only:
         from spg_motion.verify import checks

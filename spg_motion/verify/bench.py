@@ -431,9 +431,8 @@ def bench_smooth(
     mask = y["mask"]
     off = Diffusion()
     abar = off._at("alphas_cumprod", t, x.dim())
-    abar_full = abar.expand(
-        x.shape
-    )  # as guided-diffusion's _extract_into_tensor(.., x.shape)
+    # as guided-diffusion's _extract_into_tensor(.., x.shape)
+    abar_full = abar.expand(x.shape)
 
     def many(fn):
         def run():

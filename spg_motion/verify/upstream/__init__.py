@@ -25,10 +25,11 @@ import sys
 import tempfile
 from typing import Dict, List, Optional, Sequence, Tuple
 
-from spg_motion.patches import PINS, ROOT, compare_patch_file, patch_file
+from spg_motion.patches import PINS, ROOT, compare_patch_file, core_path, patch_file
 from spg_motion.verify.table import Row
 
 __all__ = ["PINS", "UpstreamError", "run", "check_checkout", "prepare", "patch_file"]
+__all__ += ["core_path"]
 
 PREFIX = "SPGROW "
 ROLES = ("base", "patched", "compare")
@@ -36,22 +37,6 @@ ROLES = ("base", "patched", "compare")
 
 class UpstreamError(Exception):
     """The checkout cannot be verified (missing, wrong commit, dirty, patched); the message says why."""
-
-
-def core_path(name: str) -> str:
-    """Where spg_motion/patches/NAME.patch puts its copy of spg_core.py, relative to the upstream root.
-
-    The root, unless the upstream's code imports from a subfolder (MotionDiffuse: text2motion/).
-    """
-    from spg_motion.patches import refresh
-
-    try:
-        with open(patch_file(name), "rb") as f:
-            sections = refresh.split_sections(f.read())[1]
-    except OSError:
-        return "spg_core.py"
-    paths = [refresh.section_path(s) for s in sections if refresh.is_core(s)]
-    return paths[0] if paths else "spg_core.py"
 
 
 def _git(args: Sequence[str], cwd: str, env: Optional[Dict[str, str]] = None):

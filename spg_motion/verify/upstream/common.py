@@ -48,24 +48,6 @@ def shim_np_float() -> None:
             np.float = float
 
 
-def by_role(
-    role: str,
-    base: Callable[[], List[Row]],
-    patched: Callable[[], List[Row]],
-    compare: Optional[Callable[[], List[Row]]] = None,
-) -> Iterator[Row]:
-    """The rows of base() for role 'base', of patched() for 'patched', of compare() for 'compare'
-    (the tree with the comparison patch on top of the SPG patch); ValueError otherwise.
-    """
-    if role == "base":
-        return iter(base())
-    if role == "patched":
-        return iter(patched())
-    if role == "compare" and compare is not None:
-        return iter(compare())
-    raise ValueError("role must be 'base', 'patched' or 'compare', got %r" % role)
-
-
 def save_base(work: str, name: str, saved: Any) -> None:
     """torch.save what role base hands to role patched, as WORK/NAME_base.pt."""
     torch.save(saved, os.path.join(work, name + "_base.pt"))
@@ -205,6 +187,19 @@ def rel_err(a: torch.Tensor, want: torch.Tensor) -> float:
     return float(((a - want).abs() / want.abs().clamp(min=1.0)).max())
 
 
+def worst(*errs: float) -> float:
+    """The largest of errs, NaN if any is NaN (Python's max drops a NaN that is not first)."""
+    return float("nan") if any(e != e for e in errs) else max(errs)
+
+
+def scaled_err(a: torch.Tensor, want: torch.Tensor) -> float:
+    """max |a - want| / max(1, max |want|): on the sample's scale (NaN if the shapes differ)."""
+    if tuple(a.shape) != tuple(want.shape):
+        return float("nan")
+    d = (a.double() - want.double()).abs().max()
+    return float(d / want.double().abs().max().clamp(min=1.0))
+
+
 def bit_diff(a: torch.Tensor, b: torch.Tensor) -> float:
     """max |a - b| exactly (0 iff bit-identical; NaN if shapes/dtypes differ or a NaN appears)."""
     if tuple(a.shape) != tuple(b.shape) or a.dtype != b.dtype:
@@ -308,18 +303,24 @@ def argv(args: Sequence[str]):
         sys.argv = old
 
 
-def parse(parser: str, argv_model: str, flags: Sequence[str], **kwargs):
-    """The tree's utils.parser_util.PARSER(**kwargs) on --model_path argv_model + flags (quiet)."""
+def parse(parser: str, argv_model: str, flags, **kwargs):
+    """The tree's utils.parser_util.PARSER(**kwargs) on --model_path argv_model + flags (quiet).
+
+    flags: a list of arguments, or one string of them separated by spaces."""
     from utils import parser_util
 
-    with argv([parser, "--model_path", argv_model] + list(flags)):
+    flags = flags.split() if isinstance(flags, str) else list(flags)
+    with argv([parser, "--model_path", argv_model] + flags):
         with contextlib.redirect_stdout(io.StringIO()):
             return getattr(parser_util, parser)(**kwargs)
 
 
 def settings_of(obj) -> Tuple[Any, ...]:
-    """(spg_scale, spg_kernel, spg_start, spg_stop) of args or a diffusion."""
-    return (obj.spg_scale, obj.spg_kernel, obj.spg_start, obj.spg_stop)
+    """(spg_scale, spg_kernel, spg_start, spg_stop) of a settings dict, args or a diffusion."""
+    keys = ("spg_scale", "spg_kernel", "spg_start", "spg_stop")
+    if isinstance(obj, dict):
+        return tuple(obj[k] for k in keys)
+    return tuple(getattr(obj, k) for k in keys)
 
 
 def write_args_json(folder: str, model_file: str, **overrides: Any) -> str:
@@ -418,3 +419,38 @@ def value_error_err(
         except ValueError as e:
             n += int(name not in str(e))
     return n
+
+
+# bad spg_* keyword arguments of a diffusion, and the argument its ValueError must name
+BAD_KWARGS = [
+    (dict(spg_kernel=4), "spg_kernel"),
+    (dict(spg_stop=1.5), "spg_stop"),
+    (dict(spg_scale=float("inf")), "spg_scale"),
+    (dict(spg_start=0.7, spg_stop=0.2), "spg_start"),
+]
+
+
+def spg_cli_rows(
+    check: str,
+    good: Sequence[Tuple[str, Any, Tuple[Any, ...]]],
+    bad: Sequence[Tuple[str, Any, str]],
+    model_path: str,
+    steps: int,
+    absent: Optional[Row],
+    make: Callable[[Any], Any],
+) -> List[Row]:
+    """SPG's CLI rows of an MDM-style parser_util: good (parser, flags, settings) reach args and the
+    diffusion (row named check); bad exit 2 naming the flag; absent (the upstream's row, or None);
+    make(kwargs) raises a ValueError naming each of BAD_KWARGS."""
+    rows = [
+        Row(check, len(good), good_flags_err(good, model_path, steps), 0.0),
+        Row(
+            "bad SPG flags: parser error naming the flag",
+            len(bad),
+            bad_flags_err(bad, model_path),
+            0.0,
+        ),
+    ]
+    check = "bad spg_* kwargs: ValueError naming the argument"
+    kwargs = Row(check, len(BAD_KWARGS), value_error_err(make, BAD_KWARGS), 0.0)
+    return rows + ([absent] if absent is not None else []) + [kwargs]

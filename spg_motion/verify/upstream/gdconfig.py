@@ -8,9 +8,12 @@ tree's modules are imported when called.
 
 import argparse
 import contextlib
-from typing import Any, Dict, List, Optional, Tuple, Union
+from typing import Any, Callable, Dict, List, Optional, Sequence, Tuple, Union
+
+from spg_motion.verify.table import Row
 
 STEPS = 1000
+LOOPS = {"ddpm": "p_sample_loop", "ddim": "ddim_sample_loop"}
 Settings = Union[None, Tuple[float, int, float, float], Dict[str, Any]]
 
 
@@ -28,9 +31,10 @@ def use_timesteps(spacing) -> List[int]:
 def diffusion(case: Dict[str, Any], settings: Settings, eps: bool, **conf_extra: Any):
     """The tree's SpacedDiffusion as its create_gaussian_diffusion builds it (x0 or eps, fixed small).
 
-    settings: None (all off), SPG's (scale, kernel, start, stop), or a compare case's dict of
-    DiffusionConfig fields (spg_motion.verify.upstream.methods.OFF's keys; SPG's kernel from
-    case['spg_kernel'] when SPG is on).
+    settings: None (all off), SPG's (scale, kernel, start, stop), or a dict of DiffusionConfig
+    fields (SPG's: spg_scale, spg_kernel, spg_start, spg_stop; a compare case's:
+    spg_motion.verify.upstream.methods.OFF's keys, SPG's kernel from case['spg_kernel'] when
+    SPG is on).
     """
     from diffusion import gaussian_diffusion as gd
     from diffusion.respace import DiffusionConfig, SpacedDiffusion, space_timesteps
@@ -48,7 +52,7 @@ def diffusion(case: Dict[str, Any], settings: Settings, eps: bool, **conf_extra:
     )
     if isinstance(settings, dict):
         conf.update({k: v for k, v in settings.items() if k != "spg_scale" or v})
-        if settings.get("spg_scale"):
+        if settings.get("spg_scale") and "spg_kernel" not in settings:
             conf["spg_kernel"] = case["spg_kernel"]
     elif settings is not None:
         s = settings
@@ -236,3 +240,216 @@ def reference_sample(case, seed, model, mock, shape, kwargs_of, pred, lengths, f
             original_num_steps=STEPS,
             **kw,
         )
+
+
+_SQRT_ABAR = []  # type: List[Any]
+
+
+def sqrt_abar():
+    """(sqrt(abar), sqrt(1 - abar)) float64 [1000] of the cosine schedule (spg_motion.verify.reference's betas)."""
+    import torch
+
+    from spg_motion.verify import reference as ref
+
+    if not _SQRT_ABAR:
+        abar = torch.from_numpy(ref.betas_for("cosine", STEPS)).neg().add(1).cumprod(0)
+        _SQRT_ABAR.append((abar.sqrt(), (1 - abar).sqrt()))
+    return _SQRT_ABAR[0]
+
+
+def step_err(d, settings, spacing, shape, fresh, clean, eps, fp16, mask) -> float:
+    """Max rel. error of d's pred_xstart [B,C,1,T] at 6 steps vs reference.spg (eps: x sqrt(abar))."""
+    # settings: SPG's (scale, kernel, start, stop); fresh() -> (model, model_kwargs) for d;
+    # clean(x float64, original timesteps [B], model_kwargs) -> the model's float64 output (x0,
+    # or eps if eps); the same noise for SPG's draw in both. For an eps model the error is
+    # scaled by sqrt(abar_t), the float32 condition of x0 from eps.
+    import torch
+
+    from spg_motion.verify import reference as ref
+    from spg_motion.verify.upstream import common
+
+    scale, kernel, start, stop = settings
+    n, tmap = d.num_timesteps, use_timesteps(spacing)
+    sqrt_a, sqrt_1ma = sqrt_abar()
+    err = 0.0
+    for k, i in enumerate(sorted({0, 1, n // 3, n // 2, n - 2, n - 1})):
+        t = n - 1 - i
+        g = torch.Generator()
+        g.manual_seed(100 + k)
+        x = torch.randn(shape, generator=g)
+        model, kwargs = fresh()
+        torch.manual_seed(50 + k)
+        with torch.no_grad(), recording_amp(fp16):
+            ts = torch.full((shape[0],), t, dtype=torch.long)
+            out = d.p_mean_variance(
+                model, x, ts, clip_denoised=False, model_kwargs=kwargs
+            )
+        a, b = float(sqrt_a[tmap[t]]), float(sqrt_1ma[tmap[t]])
+        orig = torch.full((shape[0],), tmap[t], dtype=torch.long)
+
+        def x0(z):
+            out = clean(z, orig, kwargs)
+            return (z - b * out) / a if eps else out
+
+        torch.manual_seed(50 + k)
+        with torch.no_grad():
+            want = x0(x.double())
+            if ref.guided_step(i, n, start, stop):
+                want = ref.spg(x0, want, a * a, scale, kernel, -1, mask)
+        err = max(err, common.rel_err(out["pred_xstart"], want) * (a if eps else 1.0))
+    return err
+
+
+def row(
+    check: str,
+    errs: Sequence[float],
+    tol: float = 0.0,
+    n: Optional[int] = None,
+    agg: Callable[[List[float]], float] = max,
+) -> Row:
+    """Row(check, n (default: one per error), agg of the errors (NaN if none), tol)."""
+    errs = [float(e) for e in errs]
+    return Row(
+        check, len(errs) if n is None else n, agg(errs) if errs else float("nan"), tol
+    )
+
+
+def cli_rows(work, train, m, ddim, bad, names, name_parsers, plain, mean_type=None):
+    """The SPG CLI rows both share, on the model at m: schedules (schedule_err; ddim: a --use_ddim model), spg_name of
+    (flags, name) in name_parsers, bad (parser, flags, flag), absent args (train args in WORK/train, m's old args) off,
+    bad config values (config_err); plain(spacing, settings=None) -> the checks' x0 SpacedDiffusion.
+    """
+    import os
+    import sys
+
+    from utils import parser_util
+    from utils.model_util import create_gaussian_diffusion
+
+    from spg_motion.verify.upstream import common
+
+    paths = dict(full=m, ddim=ddim)
+    sched = schedule_err(
+        create_gaussian_diffusion, common.parse, paths, plain, mean_type
+    )
+    name_err = 0
+    for flags, want in names:
+        for parser in name_parsers:
+            got = parser_util.spg_name(common.parse(parser, m, flags))
+            if got != want:
+                sys.stderr.write("spg_name(%s) = %r, want %r\n" % (flags, got, want))
+            name_err += int(got != want)
+    old = old_args(common.parse("generate_args", m, []))
+    absent = common.absent_err(os.path.join(work, train), old)
+    config = config_err(lambda s: plain([50], s))
+    n_names = len(names) * len(name_parsers)
+    return [
+        Row(
+            "checks use create_gaussian_diffusion's schedules (1000 steps, ddim100)",
+            2,
+            sched,
+            0.0,
+        ),
+        Row("output/log names carry the SPG settings", n_names, name_err, 0.0),
+        Row(
+            "bad SPG flags: parser error naming the flag",
+            len(bad),
+            common.bad_flags_err(bad, m),
+            0.0,
+        ),
+        Row("absent SPG args (train args, old args.json): off", 2, absent, 0.0),
+        Row("bad spg_* config values: ValueError naming the field", 5, config, 0.0),
+    ]
+
+
+def compare_cli_rows(work, m, good, bad, plain) -> List[Row]:
+    """methods.cli_rows through the tree's parsers on the model at m: absent = train args and m's old args,
+    bad kwargs through plain([50], settings) (plain as for cli_rows)."""
+    import os
+
+    from utils import parser_util
+    from utils.model_util import create_gaussian_diffusion
+
+    from spg_motion.verify.upstream import common, methods
+
+    with common.argv(["train", "--save_dir", os.path.join(work, "train-compare")]):
+        train = parser_util.train_args()
+    old = old_args(common.parse("generate_args", m, []))
+    return methods.cli_rows(
+        good,
+        bad,
+        lambda parser, flags: common.parse(parser, m, flags),
+        create_gaussian_diffusion,
+        [train, old],
+        lambda kw: plain([50], dict(methods.OFF, **kw)),
+    )
+
+
+@contextlib.contextmanager
+def script(name: str, work: str, argv: Sequence[str], model: Callable[[Any], Any]):
+    """The tree's script module NAME run in work with argv (quiet), its model model(args), loading nothing."""
+    # create_model_and_diffusion(args, data) -> (model(args), create_gaussian_diffusion(args))
+    import importlib
+    import io
+    import os
+
+    from utils.model_util import create_gaussian_diffusion
+
+    from spg_motion.verify.upstream import common
+
+    module = importlib.import_module(name)
+    saved, cwd = (
+        module.create_model_and_diffusion,
+        module.load_saved_model,
+    ), os.getcwd()
+    module.create_model_and_diffusion = lambda args, data: (
+        model(args),
+        create_gaussian_diffusion(args),
+    )
+    module.load_saved_model = lambda model, model_path, use_avg=True: model
+    os.chdir(work)
+    try:
+        with common.argv([name] + list(argv)):
+            with contextlib.redirect_stdout(io.StringIO()):
+                yield module
+    finally:
+        os.chdir(cwd)
+        module.create_model_and_diffusion, module.load_saved_model = saved
+
+
+def flags_err(
+    cases: Sequence[Tuple[str, str, str, Tuple[Any, ...], str]],
+) -> List[bool]:
+    """Per (parser, model path, flags, SPG settings, mean type): the flags miss args or the diffusion."""
+    # args: (spg_scale, spg_kernel); create_gaussian_diffusion(args): settings, mean type, 1000 steps
+    import sys
+
+    from utils.model_util import create_gaussian_diffusion
+
+    from spg_motion.verify.upstream import common
+
+    bad = []
+    for parser, path, flags, want, mean in cases:
+        try:
+            args = common.parse(parser, path, flags)
+            d = create_gaussian_diffusion(args)
+            ok = common.settings_of(d) == want and d.num_timesteps == STEPS
+            ok = ok and (args.spg_scale, args.spg_kernel) == tuple(want[:2])
+            ok = ok and d.model_mean_type.name == mean
+        except BaseException as e:  # SystemExit too
+            sys.stderr.write("%s %s: %r\n" % (parser, flags, e))
+            ok = False
+        if not ok:
+            sys.stderr.write("flags %s %s did not give %s\n" % (parser, flags, want))
+        bad.append(not ok)
+    return bad
+
+
+def amp_mock(base):
+    """base (a logging mock class) logging (timesteps, grad, inside an enabled autocast, float32 input)."""
+    import torch
+
+    class AmpMock(base):
+        def record(self, x):
+            return (in_autocast(), x.dtype == torch.float32)
+
+    return AmpMock

@@ -154,7 +154,7 @@ def rows(up: Upstream, tree: str, core_dir: str = "") -> List[Row]:
     off = up.off_runs()
     for name, got, log in off:
         want, want_log = up.base_off[name]
-        bits = max(bits, common.bit_diff(got, want))
+        bits = common.worst(bits, common.bit_diff(got, want))
         calls += abs(len(log) - len(want_log))
         calls += int([t for t, _ in log] != [t for t, _ in want_log])
     out += [
@@ -190,7 +190,7 @@ def rows(up: Upstream, tree: str, core_dir: str = "") -> List[Row]:
                 Row(
                     "compare: %s (float64 run) vs reference" % what,
                     n,
-                    max(acc["f64"]),
+                    common.worst(*acc["f64"]),
                     F64_TOL,
                 )
             )
@@ -198,7 +198,7 @@ def rows(up: Upstream, tree: str, core_dir: str = "") -> List[Row]:
             Row(
                 "compare: %s (float32) vs reference" % what,
                 n,
-                max(acc["f32"]),
+                common.worst(*acc["f32"]),
                 up.f32_tol,
             ),
             Row(

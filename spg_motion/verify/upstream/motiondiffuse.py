@@ -1,189 +1,138 @@
-"""MotionDiffuse child of the upstream harness: its own sampler, trainer, transformer and scripts, unpatched vs patched.
+"""MotionDiffuse's harness file: DDPMTrainer's diffusion, its loops and scripts (``contract``).
 
-MotionDiffuse's code lives in ``TREE/text2motion`` and imports its packages (``models``,
-``trainers``, ``utils``, ...) from there, so the child puts that folder first on ``sys.path``;
-the patch's ``text2motion/spg_core.py`` is found there too.
-
-Role ``base`` (the unpatched checkout) samples with SPG off and with the runtime adapter
-(``spg_motion.adapters.motiondiffuse.enable_spg``) on, and saves the results into WORK. Role ``patched``
-samples with the patched code, compares with ``base`` and with the float64
-``spg_motion.verify.reference`` sampler, and runs the patched ``tools/visualization.py`` and
-``tools/evaluation.py``.
-
-Setting: MotionDiffuse's own ``MotionTransformer`` shrunk to width 16 (2 layers, 4 heads, a
-1-layer text encoder of width 32), every weight random (the zero-initialised output layers
-too, so the prediction is not zero), in eval mode; epsilon prediction, fixed small variances,
-the linear schedule that ``DDPMTrainer`` builds (1000 steps, and 50). A batch of 4 texts with
-real lengths 196, 120, 61, 40, ``[B, T, 263]`` with T = 196: ``DDPMTrainer.generate`` (what
-the scripts call: ``encode_text``, then ``p_sample_loop`` with ``xf_proj``, ``xf_out`` and
-``length``; ``length`` ``[B]`` as ``visualization.py`` passes it and ``[B, 1]`` as the
-evaluator does), and ``ddim_sample_loop`` with the same model kwargs. Both attention kinds:
-the default linear attention and ``no_eff``.
-
-Stand-ins: ``clip`` is a tiny deterministic text model of CLIP's interface (``load``,
-``tokenize``, token and positional embeddings, ``ln_final``), which ``MotionTransformer``
-constructs and ``encode_text`` runs; mmcv and cv2 (imported, never called here), and scipy,
-matplotlib and PIL when they are not installed (imported by the scripts' modules, never
-called). For the scripts: the dataset loaders and the evaluator networks of
-``tools/evaluation.py`` (they need HumanML3D and the evaluator checkpoints), and the
-skeleton recovery after generation in ``tools/visualization.py``, stop the script once the
-diffusion is built (and, for generation, has sampled). ``np.float`` is restored in this
-process (``utils/quaternion.py`` reads it).
+A tiny ``MotionTransformer`` (``TREE/text2motion`` first on ``sys.path``), weights random;
+eps prediction, fixed small variances, DDPMTrainer's linear schedule (1000 steps, and 50);
+4 texts, lengths 196, 120, 61, 40, ``[B, T, 263]``: ``DDPMTrainer.generate`` (``length``
+``[B]`` as visualization.py passes it, ``[B, 1]`` as the evaluator) and ``ddim_sample_loop``.
+Stand-ins: a tiny deterministic ``clip`` (``encode_text`` runs it); mmcv, cv2 (scipy,
+matplotlib, PIL if missing), never called; in the CLI rows the data loaders, evaluator
+networks and skeleton recovery, which stop the scripts once the diffusion has sampled.
 """
 
 import argparse
 import contextlib
-import copy
 import io
 import os
 import runpy
 import sys
 import types
-from typing import Any, Callable, Dict, Iterator, List, Optional, Sequence, Tuple
+from typing import Any, Callable, Dict, List, Optional, Tuple
+from unittest import mock
 
 import numpy as np
 import torch
 
 from spg_motion.verify.table import Row
-from spg_motion.verify.upstream import common, methods, stubs
+from spg_motion.verify.upstream import common, contract, methods, stubs
 
-B, NFEATS, T = 4, 263, 196
-LENGTHS = [196, 120, 61, 40]
-TEXTS = [
-    "a person walks forward",
-    "a person jumps",
-    "a person waves with the left hand",
-    "a person sits down",
-]
-WEIGHT_SEED = 13
-# The output layer's random weights at a tenth of the others' scale: an untrained network's
-# epsilon is unrelated to the noise, and at full scale the samples grow to ~1e6 in 50 steps.
-OUT_SCALE = 0.1
-MAX_CALLS = 8192  # network calls logged per network (a guided 1000-step run makes 2000)
-TINY = dict(
-    latent_dim=16,
-    ff_size=32,
-    num_layers=2,
-    num_heads=4,
-    text_latent_dim=32,
-    text_ff_size=64,
-    num_text_layers=1,
-    text_num_heads=2,
-)
-# (scale, kernel, start, stop): the documented starting point (the paper's MDM HumanML3D
-# values, see docs/motiondiffuse.md) and an interval setting.
-START = (0.3, 5, 0.0, 1.0)
-INTERVAL = (0.5, 7, 0.2, 0.6)
-# Errors are max |a - b| / max(1, |b|) against the float64 reference after the whole loop.
-# MotionDiffuse's loops run in float64 (common.float64_sampling, the network in float64):
-# only float64 rounding is left.
-F64_TOL = 1e-9
-# MotionDiffuse as it runs, in float32, measured on the sample's scale:
-# max |a - b| / max(1, max |ref|). An untrained network's epsilon is unrelated to the noise, so
-# x0 = (x_t - sqrt(1 - abar) eps) / sqrt(abar) is up to 1/sqrt(abar) (158 at the first of 1000
-# linear steps) times too large and the samples reach 1e4-1.5e6, SPG's extra push included;
-# the float32 rounding of that scale then lands on every element, so max |a - b| / max(1, |b|)
-# per element says little (up to 0.2 after 1000 steps). Measured up to 2.3e-6; the float64
-# rows show that nothing but float32 rounding is left.
+B, NFEATS, T, GD = 4, 263, 196, "models.gaussian_diffusion"
+XF = ("xf_proj", "xf_out")  # MotionTransformer's text features (ICG: independent ones)
+SHAPE, LENGTHS = (B, T, NFEATS), [196, 120, 61, 40]
+TEXTS = ["a person walks forward", "a person jumps"]
+TEXTS += ["a person waves with the left hand", "a person sits down"]
+# the output layer (zero-initialised upstream) at a tenth: else samples ~1e6 in 50 steps
+WEIGHT_SEED, OUT_SCALE, SEED = 13, 0.1, 2000
+TINY = dict(latent_dim=16, ff_size=32, num_layers=2, num_heads=4, text_latent_dim=32)
+TINY.update(text_ff_size=64, num_text_layers=1, text_num_heads=2)
+# (scale, kernel, start, stop): the documented start (MDM HumanML3D's), an interval
+START, INTERVAL = (0.3, 5, 0.0, 1.0), (0.5, 7, 0.2, 0.6)
+# float32 rows: max |a - b| / max(1, max |ref|), on the sample's scale: an untrained eps
+# makes x0 up to 158 times too large (first of 1000 linear steps), samples reach 1e4 to
+# 1.5e6, and float32 rounding of that scale lands on every element (per element up to 0.2
+# after 1000 steps). Measured up to 2.3e-6; the float64 rows: only float32 rounding left.
 LOOP_TOL = 1e-5
-# The compare rows' float32 loops against the float64 reference, element by element: eps
-# prediction and SAG's noise (it divides by sqrt(1 - abar), 0.045 at the last of 50 linear
-# steps) amplify float32 rounding (torch 1.7.1: 1.0e-2 with SAG's noise, 8e-4 with SG); the
-# float64 runs of the same loops check the methods to 1e-9. The amplified tolerance of MDM's.
+# compare rows, float32, per element: eps prediction and SAG's noise (/ sqrt(1 - abar),
+# 0.045 at the last of 50 steps) amplify rounding (1.0e-2, SG 8e-4): MDM's amplified tol.
 COMPARE_F32_TOL = 3e-2
 
-# loop: 'generate' (DDPMTrainer.generate -> p_sample_loop) or 'ddim' (ddim_sample_loop);
-# eff: MotionDiffuse's default linear attention (no_eff=False); column: length [B, 1].
-CASES = [
-    dict(name="generate 1000", loop="generate", steps=1000, eff=True, spg=START),
-    dict(name="generate 50", loop="generate", steps=50, eff=True, spg=START),
-    dict(
-        name="generate 50 no_eff interval, length [B,1]",
-        loop="generate",
-        steps=50,
-        eff=False,
-        column=True,
-        spg=INTERVAL,
-    ),
-    dict(name="ddim 50", loop="ddim", steps=50, eff=True, spg=START),
-    dict(name="ddim 50 interval", loop="ddim", steps=50, eff=True, spg=INTERVAL),
+
+LOOP = dict(generate="p_sample_loop", ddim="ddim_sample_loop")
+G50 = dict(loop="generate", steps=50, eff=True)  # DDPMTrainer.generate, 50 steps
+D50 = dict(G50, loop="ddim")  # ddim_sample_loop
+NO_EFF = dict(G50, eff=False, column=True)  # no_eff attention, length [B, 1]
+CASES = [  # the first: host reads, padding, grad, only scale and kernel
+    contract.spg("generate 50", *START, extra=G50),
+    contract.spg("generate 1000", *START, extra=dict(G50, steps=1000)),
+    contract.spg("generate 50 no_eff interval, length [B,1]", *INTERVAL, extra=NO_EFF),
+    contract.spg("ddim 50", *START, extra=D50),
+    contract.spg("ddim 50 interval", *INTERVAL, extra=D50),
 ]
-PAD_CASE = CASES[1]  # host reads and padding
+C, ICG, SG = methods.Case, dict(icg_scale=0.5), dict(sg_scale=0.3, sg_shift=40)
+POSTERIOR = dict(spg_scale=0.3, spg_noise="posterior")
+COMPARE = [
+    C("icg generate 50 (random xf_proj, xf_out)", "icg", ICG, extra=G50),
+    C("icg ddim 50", "icg", dict(icg_scale=1.0), extra=D50),
+    C("sg generate 50 (dt 40 -> 2)", "sg", SG, extra=G50),
+    C("sg ddim 50 no_eff", "sg", dict(SG, sg_shift=20), extra=dict(D50, eff=False)),
+    C("spg posterior generate 50", "spg_posterior", POSTERIOR, extra=G50),
+]
 
 
-def child(role: str, tree: str, work: str) -> Iterator[Row]:
-    """The rows of one role: base saves its samples into work and has no rows; patched compares."""
+def make(tree: str, work: str, role: str) -> contract.Upstream:
+    """MotionDiffuse at tree for the shared rows (text2motion first on sys.path)."""
     common.setup(np_float=True)  # utils/quaternion.py reads np.float
-    sys.path.insert(0, os.path.join(tree, "text2motion"))
-    stubs.install(
-        "mmcv", "cv2", *stubs.missing("scipy", "matplotlib", "mpl_toolkits", "PIL")
-    )
+    code = os.path.join(tree, "text2motion")
+    sys.path.insert(0, code)
+    missing = stubs.missing("scipy", "matplotlib", "mpl_toolkits", "PIL")
+    stubs.install("mmcv", "cv2", *missing)
     _install_clip()
-    return common.by_role(
-        role,
-        lambda: _base(work),
-        lambda: _patched(tree, work),
-        lambda: methods.rows(_upstream(work), tree, "text2motion"),
+    from spg_motion.adapters.motiondiffuse import enable_spg
+
+    def vendored():
+        from models import gaussian_diffusion as gd
+
+        return common.vendored_row(code, __import__("spg_core"), gd)
+
+    kw = dict(name="motiondiffuse", cases=CASES, compare=COMPARE, sample=_sample)
+    kw.update(reference=_reference, compare_tol=COMPARE_F32_TOL)
+    kw.update(vendored=vendored, compare_cli=_compare_cli, extra=_extra)
+    kw.update(host_reads=_host_reads, f32_err=common.scaled_err, core_dir="text2motion")
+    return contract.Upstream(
+        diffusion=lambda case, s: _trainer(case.extra["steps"], s).diffusion,
+        adapter=lambda d, case: enable_spg(d, *common.settings_of(case.settings)),
+        calls_per_step=lambda case: 1,
+        steps=lambda d: (list(range(d.num_timesteps))[::-1], d.num_timesteps),
+        groups=lambda c: (LOOP[c.extra["loop"]], "on the sample's scale", LOOP_TOL),
+        from_args=lambda overrides: _trainer(50, overrides).diffusion,  # CASES[0]'s
+        cli=lambda: _cli_rows(code, work),
+        seed=lambda i: SEED + i,
+        float64=lambda: mock.patch.dict(_F64, on=True),
+        **kw,
     )
 
 
-# ---------------------------------------------------------------- the clip stand-in
-
-
-class _ModEmbedding(torch.nn.Module):
-    """Token embedding of the clip stand-in: a fixed table indexed by token id mod its size."""
-
-    def __init__(self, n: int, width: int, g: torch.Generator) -> None:
-        super().__init__()
-        table = torch.randn(n, width, generator=g, dtype=torch.float64) * 0.5
-        self.weight = torch.nn.Parameter(table.float())
-
-    def forward(self, tokens: torch.Tensor) -> torch.Tensor:
-        return self.weight[tokens % self.weight.shape[0]]
-
-
-class _TinyClip(torch.nn.Module):
-    """What MotionTransformer.encode_text reads of a CLIP model (width 512, 77 tokens), deterministic."""
-
-    def __init__(self) -> None:
-        super().__init__()
-        g = torch.Generator()
-        g.manual_seed(3)
-        self.token_embedding = _ModEmbedding(128, 512, g)
-        pos = torch.randn(77, 512, generator=g, dtype=torch.float64) * 0.1
-        self.positional_embedding = torch.nn.Parameter(pos.float())
-        self.transformer = torch.nn.Identity()
-        self.ln_final = torch.nn.LayerNorm(512)
-        self.dtype = torch.float32
-
-    def initialize_parameters(self) -> None:
-        pass
+child = contract.child(make)
 
 
 def _install_clip() -> None:
-    """sys.modules['clip']: load() gives a _TinyClip, tokenize() CLIP-like ids (end token = the largest)."""
-    clip = types.ModuleType("clip")
+    """sys.modules['clip']: a tiny CLIP (width 512, 77 tokens, ids < 128, end id the max)."""
 
     def load(name, device="cpu", jit=False):
-        return _TinyClip(), None
+        m = torch.nn.Module()
+        with torch.random.fork_rng():
+            torch.manual_seed(3)
+            m.token_embedding = torch.nn.Embedding(128, 512)  # N(0, 1)
+            m.positional_embedding = torch.nn.Parameter(torch.randn(77, 512) * 0.1)
+        m.transformer, m.ln_final = torch.nn.Identity(), torch.nn.LayerNorm(512)
+        m.dtype, m.initialize_parameters = torch.float32, lambda: None
+        return m, None
 
     def tokenize(texts, context_length=77, truncate=False):
-        rows = []
-        for s in [texts] if isinstance(texts, str) else texts:
-            ids = [49406] + [1 + ord(c) % 1000 for c in s][: context_length - 2]
-            ids.append(49407)
-            rows.append(ids + [0] * (context_length - len(ids)))
-        return torch.tensor(rows, dtype=torch.long)
+        ids = [[126] + [1 + ord(c) % 120 for c in s][:75] + [127] for s in texts]
+        return torch.tensor([i + [0] * (context_length - len(i)) for i in ids])
 
-    clip.load, clip.tokenize = load, tokenize
-    sys.modules["clip"] = clip
+    sys.modules["clip"] = types.SimpleNamespace(load=load, tokenize=tokenize)
 
 
-# ---------------------------------------------------------------- MotionDiffuse plumbing
+# ---------------------------------------------------------------- network, loops
+
+_READS = []  # type: List[Any]  # in _host_reads: [reads, reads in the network, marks]
+_F64 = dict(on=False)  # float64(): _sample in common.float64_sampling, float64 network
 
 
-def _model(eff: bool):
-    """MotionDiffuse's MotionTransformer at width 16, every weight random (float32, eval mode)."""
+def _model(eff: bool, f64: bool = False):
+    """MotionTransformer at width 16, weights random, eval, logging its calls (f64: in
+    float64, its float32 timestep embedding widened on the way in)."""
     from models.transformer import MotionTransformer
 
     m = MotionTransformer(NFEATS, num_frames=T, no_clip=False, no_eff=not eff, **TINY)
@@ -191,893 +140,351 @@ def _model(eff: bool):
     g.manual_seed(WEIGHT_SEED)
     with torch.no_grad():
         for name, p in m.named_parameters():
-            if name.startswith("clip."):
-                continue
-            fan_in = p.shape[-1] if p.dim() > 1 else 16
-            w = torch.randn(p.shape, generator=g, dtype=torch.float64) / fan_in**0.5
-            if name.startswith("out."):  # MotionDiffuse zero-initialises it; here small
-                w = w * OUT_SCALE
-            p.copy_(w.float())
-    m.eval()
-    _reset_log(m)
-    m.register_forward_pre_hook(_log_call)
+            if not name.startswith("clip."):
+                w = torch.randn(p.shape, generator=g, dtype=torch.float64)
+                w = w / (p.shape[-1] if p.dim() > 1 else 16) ** 0.5
+                p.copy_((w * (OUT_SCALE if name.startswith("out.") else 1.0)).float())
+    m.eval().register_forward_pre_hook(_enter)
+    m.register_forward_hook(_leave)
+    if f64:
+        m = m.double().requires_grad_(False)
+        m.time_embed.register_forward_pre_hook(
+            lambda _, i: tuple(x.double() for x in i)
+        )
+    m.calls = []
     return m
 
 
-def _reset_log(m) -> None:
-    """Empty the network's call log: timesteps[0] per call in a preallocated tensor, grad flags.
-
-    The log keeps no tensor per call: thousands of small long-lived tensors between the
-    network's large temporaries fragment the heap (the process grew by ~0.8 MB a call).
-    """
-    m.call_ts = torch.full((MAX_CALLS,), -1, dtype=torch.long)
-    m.call_grad = []
+def _enter(module, inputs) -> None:
+    """Forward pre-hook: mark the reads so far; log (timesteps[0], grad enabled) as ints
+    (thousands of small logged tensors fragment the heap: ~0.8 MB a call)."""
+    if _READS:
+        _READS[2].append(_READS[0][0])
+    module.calls.append((int(inputs[1].reshape(-1)[0]), torch.is_grad_enabled()))
 
 
-def _log_call(module, inputs) -> None:
-    """Forward pre-hook: log (timesteps[0], grad enabled) without reading a tensor on the host."""
-    n = len(module.call_grad)
-    module.call_ts[n] = inputs[1].detach().reshape(-1)[0]
-    module.call_grad.append(torch.is_grad_enabled())
+def _leave(module, inputs, output) -> None:
+    if _READS:
+        _READS[1] += _READS[0][0] - _READS[2].pop()
 
 
-def _model64(model):
-    """A float64 copy of the network (its float32 timestep embedding widened on the way in)."""
-    m = copy.deepcopy(model).double().requires_grad_(False)
-    _reset_log(m)
-    m.time_embed.register_forward_pre_hook(
-        lambda mod, inputs: tuple(i.double() for i in inputs)
-    )
-    return m
-
-
-def _opt(case: Dict[str, Any], spg: Optional[Tuple[Any, ...]]) -> argparse.Namespace:
-    """The opt namespace DDPMTrainer reads (as get_opt gives it), with spg_* settings if spg."""
-    opt = argparse.Namespace(
-        device=torch.device("cpu"), diffusion_steps=case["steps"], is_train=False
-    )
-    if spg is not None:
-        for key, v in zip(("spg_scale", "spg_kernel", "spg_start", "spg_stop"), spg):
-            setattr(opt, key, v)
-    return opt
-
-
-def _trainer(case: Dict[str, Any], spg: Optional[Tuple[Any, ...]] = None):
-    """MotionDiffuse's DDPMTrainer around a fresh tiny network (its diffusion: 'trainer.diffusion')."""
-    from trainers import DDPMTrainer
-
-    return DDPMTrainer(_opt(case, spg), _model(case["eff"]))
-
-
-def _lengths(case: Dict[str, Any]) -> torch.Tensor:
-    """m_lens as the scripts pass them: [B] (visualization) or [B, 1] (the evaluator's torch.stack)."""
-    n = torch.tensor(LENGTHS, dtype=torch.long)
-    return n.view(-1, 1) if case.get("column") else n
-
-
-def _kwargs(model, case: Dict[str, Any], dtype=torch.float32) -> Dict[str, Any]:
-    """model_kwargs as DDPMTrainer.generate_batch builds them: encode_text output and length."""
-    with torch.no_grad():
-        xf_proj, xf_out = model.encode_text(TEXTS, torch.device("cpu"))
-    return dict(
-        xf_proj=xf_proj.to(dtype), xf_out=xf_out.to(dtype), length=_lengths(case)
-    )
-
-
-def _sample(trainer, case: Dict[str, Any], seed: int) -> torch.Tensor:
-    """One sampling run of the case with the trainer's diffusion: [B, T, 263]."""
-    torch.manual_seed(seed)
-    if case["loop"] == "generate":
-        with contextlib.redirect_stderr(io.StringIO()):  # its tqdm bar
-            out = trainer.generate(TEXTS, _lengths(case), NFEATS)
-        return torch.stack(out).detach().clone()
-    model = trainer.encoder
-    kwargs = _kwargs(model, case)
-    torch.manual_seed(seed)
-    out = trainer.diffusion.ddim_sample_loop(
-        model, (B, T, NFEATS), clip_denoised=False, model_kwargs=kwargs
-    )
-    return out.detach().clone()
-
-
-def _steps(model) -> List[Tuple[int, bool]]:
-    """The network's call log as (timestep, grad enabled) pairs (reads the timesteps)."""
-    ts = model.call_ts[: len(model.call_grad)].tolist()
-    return list(zip(ts, model.call_grad))
-
-
-def _seed(i: int) -> int:
-    return 2000 + i
-
-
-def _reads_outside_model(fn: Callable[[], Any], model) -> int:
-    """Host reads of tensor values fn() makes outside the network's forward calls.
-
-    MotionTransformer.generate_src_mask reads ``length`` on the host in every call (the weak
-    call's too); these belong to the model, not to the sampler or SPG.
-    """
-    reads, inside, marks = [0], [0], []
-
-    def enter(module, inputs):
-        marks.append(reads[0])
-
-    def leave(module, inputs, output):
-        inside[0] += reads[0] - marks.pop()
-
-    h1 = model.register_forward_pre_hook(enter)
-    h2 = model.register_forward_hook(leave)
+def _host_reads(fn: Callable[[], Any]) -> int:
+    """Host reads of fn() outside the network (generate_src_mask reads length per call)."""
+    reads = [0]
+    _READS[:] = [reads, 0, []]
     try:
         with common.count_host_reads(reads):
             fn()
+        return reads[0] - _READS[1]
     finally:
-        h1.remove()
-        h2.remove()
-    return reads[0] - inside[0]
+        del _READS[:]
 
 
-def _padded_x_T(seed: int) -> Tuple[torch.Tensor, torch.Tensor]:
-    """x_T [B, T, 263] and a copy whose padding frames (j >= length) hold other, large values."""
-    from spg_motion.verify.mocks import make_mask_btc
+def _trainer(steps: int, settings: Optional[Dict[str, Any]] = None, model=None):
+    """DDPMTrainer around model, its diffusion built from an opt as get_opt gives it."""
+    from trainers import DDPMTrainer
 
-    g = torch.Generator()
-    g.manual_seed(seed)
-    x = torch.randn(B, T, NFEATS, generator=g)
-    other = 50.0 * torch.randn(B, T, NFEATS, generator=g)
-    real = make_mask_btc(LENGTHS, T).expand(B, T, NFEATS)
-    return x, torch.where(real, x, other)
+    opt = argparse.Namespace(device=torch.device("cpu"), diffusion_steps=steps)
+    vars(opt).update(dict(settings or {}, is_train=False))
+    return DDPMTrainer(opt, torch.nn.Identity() if model is None else model)
 
 
-def _pad_runs(diffusion, model, seed: int) -> Tuple[torch.Tensor, torch.Tensor]:
-    """p_sample_loop (50 steps) from the two x_T of _padded_x_T, the same noise afterwards."""
-    kwargs = _kwargs(model, PAD_CASE)
-    outs = []
-    for x_T in _padded_x_T(seed):
-        torch.manual_seed(seed + 1)
-        outs.append(
-            diffusion.p_sample_loop(
-                model,
-                (B, T, NFEATS),
-                noise=x_T.clone(),
-                clip_denoised=False,
-                model_kwargs=kwargs,
-            ).detach()
-        )
-    return outs[0], outs[1]
+def _kwargs(model, case, dtype=torch.float32) -> Dict[str, Any]:
+    """model_kwargs as DDPMTrainer.generate_batch builds them: encode_text's, length."""
+    with torch.no_grad():
+        xf_proj, xf_out = model.encode_text(TEXTS, torch.device("cpu"))
+    n = torch.tensor(LENGTHS)  # m_lens: [B] (visualization) or [B, 1] (the evaluator)
+    n = n.view(-1, 1) if case.extra.get("column") else n
+    return dict(xf_proj=xf_proj.to(dtype), xf_out=xf_out.to(dtype), length=n)
 
 
-def _scaled_err(a: torch.Tensor, want: torch.Tensor) -> float:
-    """max |a - want| / max(1, max |want|): the error on the sample's scale (NaN if shapes differ)."""
-    if tuple(a.shape) != tuple(want.shape):
-        return float("nan")
-    d = (a.double() - want.double()).abs().max()
-    return float(d / want.double().abs().max().clamp(min=1.0))
+def _sample(d, case, seed: int):
+    """The case's loop with diffusion d: (sample [B, T, 263], the network's call log)."""
+    model, f64, loop = _model(case.extra["eff"]), _F64["on"], LOOP[case.extra["loop"]]
+    kwargs = _kwargs(model, case, torch.float64 if f64 else torch.float32)
+    if loop == "p_sample_loop" and not f64:  # generate, d the trainer's diffusion
+        tr = _trainer(case.extra["steps"], None, model)
+        tr.diffusion = d
+        torch.manual_seed(seed)
+        with contextlib.redirect_stderr(io.StringIO()):  # its tqdm bar
+            out = tr.generate(TEXTS, kwargs["length"], NFEATS)
+        return torch.stack(out), model.calls
+    model = _model(case.extra["eff"], True) if f64 else model
+    with common.float64_sampling(GD) if f64 else contextlib.nullcontext():
+        torch.manual_seed(seed)
+        out = getattr(d, loop)(model, SHAPE, clip_denoised=False, model_kwargs=kwargs)
+    return out.detach().clone(), model.calls
 
 
-def _real_frames_diff(a: torch.Tensor, b: torch.Tensor) -> float:
-    """max |a - b| over the real frames (j < length) only."""
-    from spg_motion.verify.mocks import make_mask_btc
-
-    real = make_mask_btc(LENGTHS, T).expand(B, T, NFEATS)
-    return float((a.double() - b.double()).abs()[real].max())
-
-
-def _grad_log(diffusion, model) -> List[Tuple[int, bool]]:
-    """One p_mean_variance call with grad enabled (as a gradient-based guidance would make it)."""
-    kwargs = _kwargs(model, PAD_CASE)
-    _reset_log(model)
-    torch.manual_seed(5)
-    x = torch.randn(B, T, NFEATS).requires_grad_(True)
-    t = torch.full((B,), diffusion.num_timesteps // 2, dtype=torch.long)
-    with torch.enable_grad():
-        out = diffusion.p_mean_variance(
-            model, x, t, clip_denoised=False, model_kwargs=kwargs
-        )
-    log = _steps(model)
-    return log + [(-1, bool(out["pred_xstart"].requires_grad))]
-
-
-# ---------------------------------------------------------------- role base
-
-
-def _base(work: str) -> List[Row]:
-    """Unpatched MotionDiffuse: SPG off, and the adapter with SPG on; saved to WORK/motiondiffuse_base.pt."""
-    from spg_motion.adapters.motiondiffuse import enable_spg
-    from spg_motion.adapters.guided_diffusion import enable_spg as enable_shared
-
-    saved = {}  # type: Dict[str, Any]
-    for i, case in enumerate(CASES):
-        tr = _trainer(case)
-        off = _sample(tr, case, _seed(i))
-        off_log = _steps(tr.encoder)
-        tr = _trainer(case)
-        enable_spg(tr.diffusion, *case["spg"])
-        on = _sample(tr, case, _seed(i))
-        saved[case["name"]] = dict(off=(off, off_log), adapter=(on, _steps(tr.encoder)))
-
-    i = CASES.index(PAD_CASE)
-    tr = _trainer(PAD_CASE)
-    saved["host_reads_off"] = _reads_outside_model(
-        lambda: _sample(tr, PAD_CASE, _seed(i)), tr.encoder
-    )
-    tr = _trainer(PAD_CASE)
-    enable_spg(tr.diffusion, *PAD_CASE["spg"])
-    saved["host_reads_adapter"] = _reads_outside_model(
-        lambda: _sample(tr, PAD_CASE, _seed(i)), tr.encoder
-    )
-    saved["pad_adapter"] = _pad_runs(tr.diffusion, tr.encoder, _seed(i))
-    saved["grad_adapter"] = _grad_log(tr.diffusion, tr.encoder)
-    # control: the same guidance without the length mask lets padding into real frames
-    tr = _trainer(PAD_CASE)
-    enable_shared(tr.diffusion, *PAD_CASE["spg"], dim=1)  # no mask: no y, no mask_fn
-    saved["pad_unmasked"] = _pad_runs(tr.diffusion, tr.encoder, _seed(i))
-    common.save_base(work, "motiondiffuse", saved)
-    return []
-
-
-# ---------------------------------------------------------------- role patched
-
-
-def _reference(case: Dict[str, Any], model64, kwargs64, seed: int, spg_on: bool = True):
-    """spg_motion.verify.reference.sample for the case (float64; SPG on, or off), with the float64 network."""
+def _reference(case, seed: int) -> torch.Tensor:
+    """spg_motion.verify.reference.sample of the case, its method on, float64 network."""
     from spg_motion.verify import reference as ref
     from spg_motion.verify.mocks import make_mask_btc
 
-    scale, kernel, start, stop = case["spg"] if spg_on else (0.0, 5, 0.0, 1.0)
+    model, mask = _model(case.extra["eff"]), make_mask_btc(LENGTHS, T)
+    steps = case.extra["steps"]
+    if case.method == "spg":
+        s = common.settings_of(case.settings)
+        spg = dict(scale=s[0], kernel=s[1], start=s[2], stop=s[3], dim=1, mask=mask)
+        kw = dict(spg=spg)
+    else:
+
+        def indep(k):
+            return dict(k, **{n: ref.random_embedding(k[n]) for n in XF})
+
+        kw = methods.reference_methods(case, steps, mask, dim=1, independent=indep)
+    kw.update(var="small", pred="eps", model_kwargs=_kwargs(model, case, torch.float64))
+    kw["method"] = "ddim" if case.extra["loop"] == "ddim" else "ddpm"
+    model = _model(case.extra["eff"], True)  # (draws: before the seed)
     torch.manual_seed(seed)
     with torch.no_grad():  # (else autograd chains all the steps' network calls)
-        return ref.sample(
-            model64,
-            (B, T, NFEATS),
-            ref.betas_for("linear", case["steps"]),
-            method="ddpm" if case["loop"] == "generate" else "ddim",
-            var="small",
-            pred="eps",
-            model_kwargs=kwargs64,
-            spg=dict(
-                scale=scale,
-                kernel=kernel,
-                start=start,
-                stop=stop,
-                dim=1,
-                mask=make_mask_btc(LENGTHS, T),
-            ),
-        )
+        return ref.sample(model, SHAPE, ref.betas_for("linear", steps), **kw)
 
 
-def _float64_run(trainer, model64, kwargs64, case: Dict[str, Any], seed: int):
-    """The trainer's diffusion loop of the case in float64 (same random numbers), float64 network."""
-    d = trainer.diffusion
-    loop = d.p_sample_loop if case["loop"] == "generate" else d.ddim_sample_loop
-    with common.float64_sampling("models.gaussian_diffusion"):
-        torch.manual_seed(seed)
-        return loop(
-            model64, (B, T, NFEATS), clip_denoised=False, model_kwargs=kwargs64
-        ).detach()
+# ---------------------------------------------------------------- extra rows
+
+FLOOR = (
+    "SPG off: loops (float32) vs reference, on the sample's scale (the float32 floor)"
+)
+PAD = "mask from length: padding content of x_T leaves real frames bit-identical (patch, adapter)"
+LEAK = "control: without the length mask, padding content changes real frames"
+GRAD = "SPG on: weak call under no_grad, main call differentiable (patch, adapter)"
 
 
-def _patched(tree: str, work: str) -> List[Row]:
-    """Compare the patched MotionDiffuse with the unpatched run, the adapter and the reference; run the scripts."""
-    import spg_core
-    from models import gaussian_diffusion
+def _pad_and_grad(d) -> Tuple[float, List[Any]]:
+    """max |a - b| over the real frames of two p_sample_loops (50 steps), from x_T and from
+    x_T with other, large padding frames; the log of one p_mean_variance call with grad
+    enabled (as a gradient-based guidance makes it), + whether x0 is differentiable."""
+    from spg_motion.verify.mocks import make_mask_btc
 
-    base = common.load_base(work, "motiondiffuse")
-    rows = [
-        common.vendored_row(
-            os.path.join(tree, "text2motion"), spg_core, gaussian_diffusion
-        )
-    ]
-    off_diff = off_calls = on_calls = adapter_diff = adapter_calls = 0.0
-    f64 = {"generate": [0.0, 0], "ddim": [0.0, 0]}  # type: Dict[str, List[Any]]
-    f32, floor = [0.0, 0], [0.0, 0]
-    for i, case in enumerate(CASES):
-        got = base[case["name"]]
-        tr = _trainer(case)
-        off = _sample(tr, case, _seed(i))
-        off_log = _steps(tr.encoder)
-        off_diff = max(off_diff, common.bit_diff(off, got["off"][0]))
-        off_calls += abs(len(off_log) - len(got["off"][1]))
-        off_calls += common.calls_err(
-            [ts for ts, _ in off_log],
-            common.expected_calls(tr.diffusion, 0.0, 1.0, 1, False),
-        )
-
-        tr = _trainer(case, case["spg"])
-        on = _sample(tr, case, _seed(i))
-        on_log = _steps(tr.encoder)
-        _, _, start, stop = case["spg"]
-        want = common.expected_calls(tr.diffusion, start, stop, 1, True)
-        on_calls += common.calls_err([ts for ts, _ in on_log], want)
-        adapter_diff = max(adapter_diff, common.bit_diff(on, got["adapter"][0]))
-        adapter_calls += abs(len(on_log) - len(got["adapter"][1]))
-        adapter_calls += int(on_log != got["adapter"][1])
-
-        # the float64 network gets encode_text's output widened (its clip path is float32)
-        model64 = _model64(tr.encoder)
-        kwargs64 = _kwargs(tr.encoder, case, torch.float64)
-        ref = _reference(case, model64, kwargs64, _seed(i))
-        on64 = _float64_run(tr, model64, kwargs64, case, _seed(i))
-        acc = f64[case["loop"]]
-        acc[0], acc[1] = max(acc[0], common.rel_err(on64, ref)), acc[1] + 1
-        f32[0], f32[1] = max(f32[0], _scaled_err(on, ref)), f32[1] + 1
-        if case["steps"] == 1000 or case["loop"] == "ddim":
-            ref_off = _reference(case, model64, kwargs64, _seed(i), spg_on=False)
-            floor[0] = max(floor[0], _scaled_err(off, ref_off))
-            floor[1] += 1
-
-    n = len(CASES)
-    rows += [
-        Row(
-            "SPG off: patched generate/p_sample_loop/ddim_sample_loop bit-identical to unpatched",
-            n,
-            off_diff,
-            0.0,
-        ),
-        Row("SPG off: same model calls as unpatched", n, off_calls, 0.0),
-    ]
-    for loop, fn in (("generate", "p_sample_loop"), ("ddim", "ddim_sample_loop")):
-        rows.append(
-            Row(
-                "SPG on: %s (float64 run) vs reference" % fn,
-                f64[loop][1],
-                f64[loop][0],
-                F64_TOL,
-            )
-        )
-    rows += [
-        Row(
-            "SPG on: loops as they run (float32) vs reference, on the sample's scale",
-            f32[1],
-            f32[0],
-            LOOP_TOL,
-        ),
-        Row(
-            "SPG off: loops (float32) vs reference, on the sample's scale (the float32 floor)",
-            floor[1],
-            floor[0],
-            LOOP_TOL,
-        ),
-        Row("SPG on: +1 model call per guided step, 0 unguided", n, on_calls, 0.0),
-        Row("adapter on unpatched == patched (bit-identical)", n, adapter_diff, 0.0),
-        Row("adapter on unpatched: same model calls as patched", n, adapter_calls, 0.0),
-    ]
-    rows += _pad_and_grad_rows(base)
-    rows += _cli_rows(tree, work)
-    return rows
+    g, real = torch.Generator(), make_mask_btc(LENGTHS, T).expand(SHAPE)
+    g.manual_seed(SEED)
+    x, other = torch.randn(SHAPE, generator=g), 50.0 * torch.randn(SHAPE, generator=g)
+    model, outs = _model(True), []
+    kw = dict(clip_denoised=False, model_kwargs=_kwargs(model, CASES[0]))
+    for x_T in (x, torch.where(real, x, other)):
+        torch.manual_seed(SEED + 1)
+        outs.append(d.p_sample_loop(model, SHAPE, x_T.clone(), **kw).double())
+    torch.manual_seed(5)
+    model.calls, x = [], torch.randn(SHAPE).requires_grad_(True)
+    t = torch.full((B,), d.num_timesteps // 2, dtype=torch.long)
+    with torch.enable_grad():
+        x0 = d.p_mean_variance(model, x, t, **kw)["pred_xstart"]
+    pad = float((outs[0] - outs[1]).abs()[real].max())
+    return pad, model.calls + [(-1, x0.requires_grad)]
 
 
-def _pad_and_grad_rows(base: Dict[str, Any]) -> List[Row]:
-    """Host reads, the length mask (padding content never reaches real frames), the weak call's grad."""
-    i = CASES.index(PAD_CASE)
-    tr = _trainer(PAD_CASE, PAD_CASE["spg"])
-    reads = _reads_outside_model(lambda: _sample(tr, PAD_CASE, _seed(i)), tr.encoder)
-    a, b = _pad_runs(tr.diffusion, tr.encoder, _seed(i))
-    pad_err = _real_frames_diff(a, b) + _real_frames_diff(*base["pad_adapter"])
-    leak = _real_frames_diff(*base["pad_unmasked"])
-    t = tr.diffusion.num_timesteps // 2
+def _extra(role: str, saved: Dict[str, Any]) -> List[Row]:
+    """The length mask against padding (and its control), the weak call's grad, the floor."""
+    from spg_motion.adapters import guided_diffusion as shared
+    from spg_motion.adapters.motiondiffuse import enable_spg
+
+    s = common.settings_of(CASES[0].settings)
+    if role == "base":  # the adapter; the same guidance without the mask (no mask_fn)
+        d = enable_spg(_trainer(50).diffusion, *s)
+        saved["pad_adapter"], saved["grad_adapter"] = _pad_and_grad(d)
+        unmasked = shared.enable_spg(_trainer(50).diffusion, *s, dim=1)
+        saved["pad_unmasked"] = _pad_and_grad(unmasked)[0]
+        return []
+    d = _trainer(50, CASES[0].settings).diffusion
+    t = d.num_timesteps // 2
     want = [(t, True), (t, False), (-1, True)]
-    grad_err = int(_grad_log(tr.diffusion, tr.encoder) != want)
-    grad_err += int(base["grad_adapter"] != want)
+    pad, grad_log = _pad_and_grad(d)
+    grad = int(grad_log != want) + int(saved["grad_adapter"] != want)
+    floor = []  # SPG off against the reference with SPG off: 1000 steps, DDIM
+    for i, c in enumerate(CASES):
+        if c.extra["steps"] == 1000 or c.extra["loop"] == "ddim":
+            off = c._replace(settings=dict(c.settings, spg_scale=0.0))
+            ref_off = _reference(off, SEED + i)
+            floor.append(common.scaled_err(saved[c.name]["off"][0], ref_off))
     return [
-        common.host_read_row(reads, base)._replace(
-            check="SPG on, default interval: no extra host read outside the network (patch, adapter)"
-        ),
-        Row(
-            "mask from length: padding content of x_T leaves real frames bit-identical (patch, adapter)",
-            2,
-            pad_err,
-            0.0,
-        ),
-        Row(
-            "control: without the length mask, padding content changes real frames",
-            1,
-            float(not leak > 0),
-            0.0,
-        ),
-        Row(
-            "SPG on: weak call under no_grad, main call differentiable (patch, adapter)",
-            2,
-            grad_err,
-            0.0,
-        ),
+        Row(FLOOR, len(floor), max(floor), LOOP_TOL),
+        Row(PAD, 2, pad + saved["pad_adapter"], 0.0),
+        Row(LEAK, 1, float(not saved["pad_unmasked"] > 0), 0.0),
+        Row(GRAD, 2, grad, 0.0),
     ]
 
 
-# ---------------------------------------------------------------- the scripts
+# ---------------------------------------------------------------- the scripts' CLI
+
+SCRIPTS = dict(vis="visualization.py", ev="evaluation.py")
+STEPS = 25  # the opt.txt's (the linear schedule needs >= 20: beta_end = 20 / steps)
+K3, K7 = (0.1, 3, 0.0, 1.0), (0.0, 7, 0.0, 1.0)
+IV = "--spg_scale 0.5 --spg_kernel 7 --spg_start 0.2 --spg_stop 0.6"
+STOP = "--spg_preset mdm-humanml3d --spg_stop 0.5"
+CLI_GOOD = [  # (script, flags, settings, output name: the gif, or the evaluation log)
+    ("vis", "", common.OFF, "test_sample.gif"),
+    ("vis", "--spg_scale 0.3", START, "test_sample_spg0.3_k5.gif"),
+    ("vis", "--spg_preset mdm-kit --spg_kernel 3", K3, "test_sample_spg0.1_k3.gif"),
+    ("vis", "--spg_preset mdm-kit --spg_scale 0", K7, "test_sample.gif"),
+    ("vis", IV, INTERVAL, "test_sample_spg0.5_k7_from0.2_to0.6.gif"),
+    ("vis", "--spg_scale 0.3 --result_path mine.gif", START, "mine.gif"),
+    ("ev", "", common.OFF, "./t2m_evaluation.log"),
+    ("ev", "0 --spg_scale 0.3", START, "./t2m_evaluation_spg0.3_k5.log"),
+    ("ev", STOP, (0.3, 5, 0.0, 0.5), "./t2m_evaluation_spg0.3_k5_from0.0_to0.5.log"),
+]
+# script and flags: a parser error naming the first flag (a misspelt one too)
+CLI_BAD = ["vis --spg_kernel 4", "vis --spg_kernel 4.5", "vis --spg_scale nan"]
+CLI_BAD += ["vis --spg_preset nope", "vis --spg_stop -0.5", "ev --spg_kernel 0"]
+CLI_BAD += ["ev --spg_start 0.8 --spg_stop 0.3", "ev --spg_scale inf"]
+CLI_BAD += ["ev --spg_sclae 0.3"]
+_Stop = type("_Stop", (Exception,), {})  # ends a script run: args[0], its globals
 
 
-class _Stop(Exception):
-    """Raised by a stand-in to end a script run once what the check needs has happened."""
-
-
-def _script_globals(tb, path: str) -> Dict[str, Any]:
-    """The globals of the script at path in a traceback of its runpy run ({} if it has no frame)."""
-    while tb is not None:
-        if os.path.realpath(tb.tb_frame.f_code.co_filename) == os.path.realpath(path):
-            return tb.tb_frame.f_globals
-        tb = tb.tb_next
-    return {}
-
-
-def _run_script(path: str, argv: Sequence[str]) -> Tuple[Any, str, Dict[str, Any]]:
-    """runpy the script with argv: (exit code or 'stopped', stderr, the script's globals at the stop)."""
-    err = io.StringIO()
-    with common.argv([path] + list(argv)), contextlib.redirect_stdout(io.StringIO()):
-        with contextlib.redirect_stderr(err):
-            try:
-                runpy.run_path(path, run_name="__main__")
-                return 0, err.getvalue(), {}
-            except SystemExit as e:
-                return e.code, err.getvalue(), {}
-            except _Stop as e:
-                return "stopped", err.getvalue(), _script_globals(e.__traceback__, path)
-
-
-def _write_opt(work: str, steps: int) -> str:
-    """A trained-model folder as MotionDiffuse saves it (opt.txt, meta/, model/latest.tar), tiny; its opt.txt."""
+def _write_opt(work: str) -> str:
+    """A trained-model folder as MotionDiffuse saves it (opt.txt, meta/, model/), tiny."""
     from models.transformer import MotionTransformer
 
-    root = os.path.join(work, "cli")
-    save = os.path.join(root, "checkpoints", "t2m", "tiny")
+    ckpt = os.path.join(work, "cli", "checkpoints")
+    save = os.path.join(ckpt, "t2m", "tiny")
     for sub in ("meta", "model"):
         os.makedirs(os.path.join(save, sub), exist_ok=True)
-    opt = dict(
-        name="tiny",
-        dataset_name="t2m",
-        checkpoints_dir=os.path.join(root, "checkpoints"),
-        unit_length=4,
-        num_layers=2,
-        latent_dim=16,
-        diffusion_steps=steps,
-        no_clip=False,
-        no_eff=False,
-    )
-    path = os.path.join(save, "opt.txt")
-    with open(path, "w") as f:
+    opt = dict(name="tiny", dataset_name="t2m", checkpoints_dir=ckpt, unit_length=4)
+    opt.update(num_layers=2, latent_dim=16, diffusion_steps=STEPS)
+    opt.update(no_clip=False, no_eff=False)
+    with open(os.path.join(save, "opt.txt"), "w") as f:
         f.write("------------ Options -------------\n")
-        for k, v in sorted(opt.items()):
-            f.write("%s: %s\n" % (k, v))
+        f.writelines("%s: %s\n" % kv for kv in sorted(opt.items()))
         f.write("-------------- End ----------------\n")
-    np.save(os.path.join(save, "meta", "mean.npy"), np.zeros(NFEATS, np.float32))
-    np.save(os.path.join(save, "meta", "std.npy"), np.ones(NFEATS, np.float32))
-    # the network tools/visualization.py's build_models makes from this opt.txt
+    for stat, value in (("mean", np.zeros), ("std", np.ones)):
+        np.save(os.path.join(save, "meta", stat + ".npy"), value(NFEATS, np.float32))
     net = MotionTransformer(NFEATS, num_frames=T, num_layers=2, latent_dim=16)
-    torch.save(
-        dict(encoder=net.state_dict(), ep=0, total_it=0),
-        os.path.join(save, "model", "latest.tar"),
-    )
-    return path
+    tar = dict(encoder=net.state_dict(), ep=0, total_it=0)  # what build_models loads
+    torch.save(tar, os.path.join(save, "model", "latest.tar"))
+    return os.path.join(save, "opt.txt")
 
 
-@contextlib.contextmanager
-def _script_stand_ins(record: Dict[str, Any]):
-    """What the scripts need beyond MotionDiffuse's code, as stand-ins that end the run (see module doc)."""
+def _run_script(path: str, argv: List[str]):
+    """runpy the script with the stand-ins: (exit code or 'stopped', stderr, its globals
+    at the stop, MotionTransformer calls)."""
     import datasets
     from models.transformer import MotionTransformer
     from utils import motion_process
 
-    def recover_from_ric(
-        data, joints_num
-    ):  # after trainer.generate in visualization.py
-        raise _Stop("generated")
+    def stop(*a):  # called from the script's own functions
+        raise _Stop(sys._getframe(1).f_globals)
 
-    def get_dataset_motion_loader(opt_path, batch_size, device):
-        return None, None
-
-    class EvaluatorModelWrapper:
-        def __init__(self, opt):
-            pass
-
-    def get_motion_loader(opt, batch_size, trainer, *args):  # inside evaluation()
-        raise _Stop("diffusion built")
-
-    saved = [
-        (motion_process, "recover_from_ric", recover_from_ric),
-        (datasets, "get_dataset_motion_loader", get_dataset_motion_loader),
-        (datasets, "EvaluatorModelWrapper", EvaluatorModelWrapper),
-        (datasets, "get_motion_loader", get_motion_loader),
-        (
-            torch.cuda,
-            "set_device",
-            lambda device: None,
-        ),  # evaluation.py calls it on CPU too
+    fakes = [  # recover_from_ric after generate (visualization.py); get_motion_loader in
+        (motion_process, "recover_from_ric", stop),  # evaluation(), the diffusion built
+        (datasets, "get_dataset_motion_loader", lambda *a: (None, None)),
+        (datasets, "EvaluatorModelWrapper", lambda opt: None),
+        (datasets, "get_motion_loader", stop),  # evaluation.py: set_device on CPU too
+        (torch.cuda, "set_device", lambda device: None),
     ]
-    old = [(obj, name, getattr(obj, name)) for obj, name, _ in saved]
-    for obj, name, value in saved:
-        setattr(obj, name, value)
-    calls = [0]
-    try:
-        with common.count_calls(MotionTransformer, ["forward"], calls):
-            record["calls"] = calls
-            yield record
-    finally:
-        for obj, name, value in old:
-            setattr(obj, name, value)
+    err, calls, g = io.StringIO(), [0], {}
+    with contextlib.ExitStack() as stack:
+        for obj, name, value in fakes:
+            stack.enter_context(mock.patch.object(obj, name, value))
+        stack.enter_context(common.count_calls(MotionTransformer, ["forward"], calls))
+        stack.enter_context(common.argv([path] + argv))
+        stack.enter_context(contextlib.redirect_stdout(io.StringIO()))
+        stack.enter_context(contextlib.redirect_stderr(err))
+        try:
+            runpy.run_path(path, run_name="__main__")
+            code = 0
+        except SystemExit as e:
+            code = e.code
+        except _Stop as e:
+            code, g = "stopped", e.args[0]
+    return code, err.getvalue(), g, calls[0]
 
 
-def _cli_rows(tree: str, work: str) -> List[Row]:
-    """The flags through tools/visualization.py and tools/evaluation.py into the diffusion; names; bad flags; absent = off."""
-    steps = 25  # the linear schedule needs >= 20 steps (beta_end = 20 / steps)
-    opt_path = _write_opt(work, steps)
-    tools = os.path.join(tree, "text2motion", "tools")
-    vis, ev = os.path.join(tools, "visualization.py"), os.path.join(
-        tools, "evaluation.py"
-    )
-    vis_args = [
-        "--opt_path",
-        opt_path,
-        "--text",
-        "a person jumps",
-        "--motion_length",
-        "40",
-    ]
-    good = [
-        (vis, [], (0.0, 5, 0.0, 1.0), "test_sample.gif"),
-        (vis, ["--spg_scale", "0.3"], (0.3, 5, 0.0, 1.0), "test_sample_spg0.3_k5.gif"),
-        (
-            vis,
-            ["--spg_preset", "mdm-kit", "--spg_kernel", "3"],
-            (0.1, 3, 0.0, 1.0),
-            "test_sample_spg0.1_k3.gif",
-        ),
-        (
-            vis,
-            ["--spg_preset", "mdm-kit", "--spg_scale", "0"],
-            (0.0, 7, 0.0, 1.0),
-            "test_sample.gif",
-        ),
-        (
-            vis,
-            [
-                "--spg_scale",
-                "0.5",
-                "--spg_kernel",
-                "7",
-                "--spg_start",
-                "0.2",
-                "--spg_stop",
-                "0.6",
-            ],
-            (0.5, 7, 0.2, 0.6),
-            "test_sample_spg0.5_k7_from0.2_to0.6.gif",
-        ),
-        (
-            vis,
-            ["--spg_scale", "0.3", "--result_path", "mine.gif"],
-            (0.3, 5, 0.0, 1.0),
-            "mine.gif",
-        ),
-        (ev, [], (0.0, 5, 0.0, 1.0), "./t2m_evaluation.log"),
-        (
-            ev,
-            ["0", "--spg_scale", "0.3"],
-            (0.3, 5, 0.0, 1.0),
-            "./t2m_evaluation_spg0.3_k5.log",
-        ),
-        (
-            ev,
-            ["--spg_preset", "mdm-humanml3d", "--spg_stop", "0.5"],
-            (0.3, 5, 0.0, 0.5),
-            "./t2m_evaluation_spg0.3_k5_from0.0_to0.5.log",
-        ),
-    ]
+def _cli_rows(code: str, work: str) -> List[Row]:
+    """The flags through tools/visualization.py and tools/evaluation.py into the diffusion,
+    the output names, bad flags; absent settings off; bad kwargs."""
     from spg_motion.verify import reference as ref
 
-    flag_err = name_err = call_err = 0
-    for script, flags, want, name in good:
-        argv = (vis_args if script == vis else [opt_path]) + list(flags)
-        record = {}  # type: Dict[str, Any]
+    opt = _write_opt(work)
+    vis = ["--opt_path", opt, "--text", "a person jumps", "--motion_length", "40"]
+
+    def run(s: str, flags: str):
+        path = os.path.join(code, "tools", SCRIPTS[s])
+        return _run_script(path, (vis if s == "vis" else [opt]) + flags.split())
+
+    flag_err = name_err = call_err = bad_err = 0
+    for s, flags, want, name in CLI_GOOD:
         log = os.path.join(work, name)
-        if script == ev and os.path.exists(log):
+        if s == "ev" and os.path.exists(log):
             os.remove(log)
-        with _script_stand_ins(record):
-            code, err, g = _run_script(script, argv)
-        trainer = g.get("trainer")
-        d = getattr(trainer, "diffusion", None)
-        ok = code == "stopped" and d is not None and d.num_timesteps == steps
-        ok = ok and common.settings_of(d) == want
-        if not ok:
-            sys.stderr.write("%s %s: %r %s\n" % (script, flags, code, err[-2000:]))
-        flag_err += int(not ok)
-        if script == vis:
-            got_name = getattr(g.get("args"), "result_path", None)
-            scale, _, start, stop = want
-            n_calls = sum(
-                1 + int(scale != 0 and ref.guided_step(i, steps, start, stop))
-                for i in range(steps)
-            )
-            call_err += int(record["calls"][0] != n_calls)
+        exit_code, err, g, calls = run(s, flags)
+        d = getattr(g.get("trainer"), "diffusion", None)
+        ok = exit_code == "stopped" and d is not None and d.num_timesteps == STEPS
+        if not (ok and common.settings_of(d) == want):
+            sys.stderr.write("%s %s: %r %s\n" % (s, flags, exit_code, err[-2000:]))
+            flag_err += 1
+        if s == "vis":
+            got = getattr(g.get("args"), "result_path", None)
+            on = [ref.guided_step(i, STEPS, *want[2:]) for i in range(STEPS)]
+            call_err += int(calls != STEPS + (want[0] != 0) * sum(on))
         else:
-            got_name = g.get("log_file") if os.path.isfile(log) else None
-        if got_name != name:
-            sys.stderr.write(
-                "%s %s: output name %r, not %r\n" % (script, flags, got_name, name)
-            )
-        name_err += int(got_name != name)
-
-    bad = [
-        (vis, ["--spg_kernel", "4"], "--spg_kernel"),
-        (vis, ["--spg_kernel", "4.5"], "--spg_kernel"),
-        (vis, ["--spg_scale", "nan"], "--spg_scale"),
-        (vis, ["--spg_preset", "nope"], "--spg_preset"),
-        (vis, ["--spg_stop", "-0.5"], "--spg_stop"),
-        (ev, ["--spg_kernel", "0"], "--spg_kernel"),
-        (ev, ["--spg_start", "0.8", "--spg_stop", "0.3"], "--spg_start"),
-        (ev, ["--spg_scale", "inf"], "--spg_scale"),
-        (ev, ["--spg_sclae", "0.3"], "--spg_sclae"),  # a misspelt flag is an error too
-    ]
-    bad_err = 0
-    for script, flags, flag in bad:
-        argv = (vis_args if script == vis else [opt_path]) + list(flags)
-        record = {}
-        with _script_stand_ins(record):
-            code, err, _ = _run_script(script, argv)
-        ok = code == 2 and flag in err
-        if not ok:
-            sys.stderr.write(
-                "bad flags %s %s: exit %r, %r\n" % (script, flags, code, err)
-            )
-        bad_err += int(not ok)
-
+            got = g.get("log_file") if os.path.isfile(log) else None
+        if got != name:
+            sys.stderr.write("%s %s: output %r, not %r\n" % (s, flags, got, name))
+            name_err += 1
+    for case in CLI_BAD:
+        exit_code, err, _, _ = run(*case.split(" ", 1))
+        if not (exit_code == 2 and case.split()[1] in err):
+            sys.stderr.write("bad flags %s: %r, %r\n" % (case, exit_code, err))
+            bad_err += 1
+    n, n_vis = len(CLI_GOOD), sum(1 for g in CLI_GOOD if g[0] == "vis")
+    bad_kw = common.value_error_err(lambda kw: _trainer(50, kw), common.BAD_KWARGS)
+    check = "flags parse (visualization.py, evaluation.py) and reach DDPMTrainer's diffusion"
+    names = "output names carry the SPG settings (gif, evaluation log)"
+    calls = "visualization.py: 1 network call per step, 2 on guided steps"
+    absent = "absent SPG settings (training options, old opt.txt): off"
     return [
-        Row(
-            "flags parse (visualization.py, evaluation.py) and reach DDPMTrainer's diffusion",
-            len(good),
-            flag_err,
-            0.0,
-        ),
-        Row(
-            "output names carry the SPG settings (gif, evaluation log)",
-            len(good),
-            name_err,
-            0.0,
-        ),
-        Row(
-            "visualization.py: 1 network call per step, 2 on guided steps",
-            sum(1 for g in good if g[0] == vis),
-            call_err,
-            0.0,
-        ),
-        Row("bad SPG flags: parser error naming the flag", len(bad), bad_err, 0.0),
-        _absent_row(opt_path),
-        _kwargs_row(),
+        Row(check, n, flag_err, 0.0),
+        Row(names, n, name_err, 0.0),
+        Row(calls, n_vis, call_err, 0.0),
+        Row("bad SPG flags: parser error naming the flag", len(CLI_BAD), bad_err, 0.0),
+        Row(absent, 2, _absent(opt), 0.0),
+        Row("bad spg_* kwargs: ValueError naming the argument", 4, bad_kw, 0.0),
     ]
 
 
-def _absent_row(opt_path: str) -> Row:
-    """Training options (TrainCompOptions' parser) and an old opt.txt (get_opt): SPG off."""
+def _absent(opt_path: str) -> int:
+    """Training options (TrainCompOptions) and an old opt.txt (get_opt) whose SPG is on."""
     from options.train_options import TrainCompOptions
     from trainers import DDPMTrainer
     from utils.get_opt import get_opt
 
     p = TrainCompOptions()
     p.initialize()
-    train = p.parser.parse_args(
-        ["--name", "x"]
-    )  # (BaseOptions.parse needs mmcv's dist info)
+    train = p.parser.parse_args(["--name", "x"])  # (BaseOptions.parse: mmcv's)
     train.is_train, train.device = True, torch.device("cpu")
     with contextlib.redirect_stdout(io.StringIO()):
         old = get_opt(opt_path, torch.device("cpu"))
-    err = 0
-    for opt in (train, old):
-        d = DDPMTrainer(opt, _model(True)).diffusion
-        err += int(common.settings_of(d) != common.OFF)
-    return Row("absent SPG settings (training options, old opt.txt): off", 2, err, 0.0)
+    ds = [DDPMTrainer(o, torch.nn.Identity()).diffusion for o in (train, old)]
+    return sum(int(common.settings_of(d) != common.OFF) for d in ds)
 
 
-def _kwargs_row() -> Row:
-    """GaussianDiffusion(spg_kernel=4, ...) and friends: ValueError naming the argument."""
-    from models import gaussian_diffusion as gd
-
-    def make(kw):
-        return gd.GaussianDiffusion(
-            betas=gd.get_named_beta_schedule("linear", 10),
-            model_mean_type=gd.ModelMeanType.EPSILON,
-            model_var_type=gd.ModelVarType.FIXED_SMALL,
-            loss_type=gd.LossType.MSE,
-            **kw,
-        )
-
-    err = common.value_error_err(
-        make,
-        [
-            (dict(spg_kernel=4), "spg_kernel"),
-            (dict(spg_stop=1.5), "spg_stop"),
-            (dict(spg_scale=float("inf")), "spg_scale"),
-            (dict(spg_start=0.7, spg_stop=0.2), "spg_start"),
-        ],
-    )
-    return Row("bad spg_* kwargs: ValueError naming the argument", 4, err, 0.0)
-
-
-# ---------------------------------------------------------------- role compare (ICG, SG, SAG's noise)
-
-
-def _ccase(name, method, settings, **kw) -> methods.Case:
-    extra = dict(dict(name=name, eff=True), **kw)
-    return methods.Case(name, method, settings, extra=extra)
-
-
-COMPARE = [
-    _ccase(
-        "icg generate 50 (random xf_proj, xf_out)",
-        "icg",
-        dict(icg_scale=0.5),
-        loop="generate",
-        steps=50,
-    ),
-    _ccase("icg ddim 50", "icg", dict(icg_scale=1.0), loop="ddim", steps=50),
-    _ccase(
-        "sg generate 50 (dt 40 -> 2)",
-        "sg",
-        dict(sg_scale=0.3, sg_shift=40),
-        loop="generate",
-        steps=50,
-    ),
-    _ccase(
-        "sg ddim 50 no_eff",
-        "sg",
-        dict(sg_scale=0.3, sg_shift=20),
-        loop="ddim",
-        steps=50,
-        eff=False,
-    ),
-    _ccase(
-        "spg posterior generate 50",
-        "spg_posterior",
-        dict(spg_scale=0.3, spg_noise="posterior"),
-        loop="generate",
-        steps=50,
-    ),
-]
-_F64 = [False]  # inside _float64(): sample with the float64 network and kwargs
-
-
-@contextlib.contextmanager
-def _float64():
-    _F64[0] = True
-    try:
-        with common.float64_sampling("models.gaussian_diffusion"):
-            yield
-    finally:
-        _F64[0] = False
-
-
-def _ctrainer(case: methods.Case, settings):
-    """DDPMTrainer of the compare tree, the settings in its opt (SPG's kernel 5)."""
-    from trainers import DDPMTrainer
-
-    opt = _opt(case.extra, None)
-    for k, v in (settings or {}).items():
-        setattr(opt, k, v)
-    if getattr(opt, "spg_scale", 0):
-        opt.spg_kernel = 5
-    return DDPMTrainer(opt, _model(case.extra["eff"]))
-
-
-def _csample(trainer, case: methods.Case, seed: int):
-    """A compare case's loop (float32, or float64 inside _float64): (sample, [(timestep, grad)])."""
-    c = case.extra
-    model = trainer.encoder
-    if _F64[0]:
-        model64 = _model64(model)
-        out = _float64_run(trainer, model64, _kwargs(model, c, torch.float64), c, seed)
-        return out, _steps(model64)
-    _reset_log(model)
-    return _sample(trainer, c, seed), _steps(model)
-
-
-def _creference(case: methods.Case, seed: int) -> torch.Tensor:
-    """spg_motion.verify.reference.sample with the case's method, the float64 network."""
-    from spg_motion.verify import reference as ref
-    from spg_motion.verify.mocks import make_mask_btc
-
-    c = case.extra
-    model = _trainer(c).encoder  # as the loops build it (DDPMTrainer)
-    model64 = _model64(model)
-    kwargs64 = _kwargs(model, c, torch.float64)  # the clip path is float32: widened
-
-    def independent(kw):  # MotionTransformer's text features, xf_proj then xf_out
-        return dict(
-            kw, **{k: ref.random_embedding(kw[k]) for k in ("xf_proj", "xf_out")}
-        )
-
-    kw = methods.reference_methods(
-        case, c["steps"], make_mask_btc(LENGTHS, T), dim=1, independent=independent
-    )
-    torch.manual_seed(seed)
-    with torch.no_grad():
-        return ref.sample(
-            model64,
-            (B, T, NFEATS),
-            ref.betas_for("linear", c["steps"]),
-            method="ddpm" if c["loop"] == "generate" else "ddim",
-            var="small",
-            pred="eps",
-            model_kwargs=kwargs64,
-            **kw,
-        )
-
-
-def _upstream(work: str) -> methods.Upstream:
-    """MotionDiffuse for the shared compare rows."""
-    base = common.load_base(work, "motiondiffuse")
-
-    def off_runs():
-        out = []
-        for i, case in enumerate(CASES):
-            tr = _trainer(case)
-            got = _sample(tr, case, _seed(i))
-            out.append((case["name"], got, _steps(tr.encoder)))
-        return out
-
-    def steps(trainer):
-        n = trainer.diffusion.num_timesteps
-        return list(range(n))[::-1], n
-
-    return methods.Upstream(
-        name="motiondiffuse",
-        cases=COMPARE,
-        diffusion=_ctrainer,
-        sample=_csample,
-        reference=_creference,
-        float64=_float64,
-        calls_per_step=lambda case: 1,
-        steps=steps,
-        f32_tol=COMPARE_F32_TOL,
-        off_runs=off_runs,
-        base_off={c["name"]: base[c["name"]]["off"] for c in CASES},
-        cli=lambda: _compare_cli_row(),
-    )
-
-
-def _compare_cli_row() -> List[Row]:
-    """--icg_* / --sg_* / --spg_noise of options/spg_options.py: good values resolve, bad ones and
-    two methods at once are parser errors naming the flags; set_spg_options copies them to opt.
+def _compare_cli() -> List[Row]:
+    """--icg_* / --sg_* / --spg_noise of options/spg_options.py resolve (set_spg_options
+    copies them to opt); bad ones, two methods at once: parser errors naming the flags.
     """
-    import argparse as ap
-
     from options import spg_options as so
 
-    def parse(flags):
-        p = ap.ArgumentParser()
+    def parse(flags: str):  # (exit code: None if parsed, stderr, opt)
+        p, err = argparse.ArgumentParser(), io.StringIO()
         so.add_spg_options(p)
-        args = p.parse_args(flags)
-        return so.resolve_spg_options(p, args)
-
-    failures = 0
-    good = (
-        (["--icg_scale", "0.5"], dict(icg_scale=0.5, sg_scale=0.0)),
-        (["--sg_preset", "mdm-a2m"], dict(sg_scale=0.3, sg_shift=40)),
-        (
-            ["--spg_scale", "0.3", "--spg_noise", "posterior"],
-            dict(spg_noise="posterior"),
-        ),
-    )
-    for flags, want in good:
-        try:
-            args = parse(flags)
-            opt = so.set_spg_options(ap.Namespace(), args)
-            failures += int(any(getattr(opt, k) != v for k, v in want.items()))
-        except SystemExit:
-            failures += 1
-    bad = (
-        (["--spg_scale", "0.3", "--icg_scale", "0.5"], ("--spg_scale", "--icg_scale")),
-        (["--sg_scale", "0.3"], ("--sg_shift",)),
-        (["--spg_noise", "pink"], ("--spg_noise",)),
-    )
-    for flags, names in bad:
-        err, code = io.StringIO(), None
         try:
             with contextlib.redirect_stderr(err):
-                parse(flags)
+                args = so.resolve_spg_options(p, p.parse_args(flags.split()))
+            return None, "", so.set_spg_options(argparse.Namespace(), args)
         except SystemExit as e:
-            code = e.code
-        failures += int(code != 2 or not all(n in err.getvalue() for n in names))
-    return [
-        Row(
-            "compare: flags (options/spg_options.py) resolve; bad ones, two at once: errors naming them",
-            len(good) + len(bad),
-            failures,
-            0.0,
-        )
-    ]
+            return e.code, err.getvalue(), None
+
+    good = [("--icg_scale 0.5", dict(ICG, sg_scale=0.0)), ("--sg_preset mdm-a2m", SG)]
+    good += [("--spg_scale 0.3 --spg_noise posterior", dict(spg_noise="posterior"))]
+    bad = [("--spg_scale 0.3 --icg_scale 0.5", "--spg_scale --icg_scale")]
+    bad += [("--sg_scale 0.3", "--sg_shift"), ("--spg_noise pink", "--spg_noise")]
+    failures = 0
+    for flags, want in good:
+        code, _, opt = parse(flags)
+        bad_opt = code is not None or any(getattr(opt, k) != v for k, v in want.items())
+        failures += int(bad_opt)
+    for flags, names in bad:
+        code, err, _ = parse(flags)
+        failures += int(code != 2 or any(n not in err for n in names.split()))
+    check = "compare: flags (options/spg_options.py) resolve; bad ones, two at once: "
+    return [Row(check + "errors naming them", len(good) + len(bad), failures, 0.0)]
