@@ -57,9 +57,8 @@ def _git(args: Sequence[str], cwd: str, env: Optional[Dict[str, str]] = None):
 def check_checkout(name: str, path: str) -> str:
     """Return the absolute top of the checkout at path, or raise UpstreamError saying what is wrong."""
     if name not in PINS:
-        raise UpstreamError(
-            "unknown upstream %r; known: %s" % (name, ", ".join(sorted(PINS)))
-        )
+        known = ", ".join(sorted(PINS))
+        raise UpstreamError("unknown upstream %r; known: %s" % (name, known))
     repo, commit = PINS[name]
     if not os.path.exists(path):
         raise UpstreamError("%s: path %s does not exist" % (name, path))
@@ -88,20 +87,15 @@ def check_checkout(name: str, path: str) -> str:
         )
     status = _git(["status", "--porcelain", "--untracked-files=no"], path)
     if status.returncode != 0:
-        raise UpstreamError(
-            "%s: git status failed in %s: %s" % (name, path, status.stderr)
-        )
+        msg = "%s: git status failed in %s: %s"
+        raise UpstreamError(msg % (name, path, status.stderr))
     lines = [l for l in status.stdout.splitlines() if l.strip()]
     if lines:
-        raise UpstreamError(
-            "%s: %s has uncommitted changes to tracked files (%s%s); commit or stash them"
-            % (
-                name,
-                path,
-                ", ".join(l[3:] for l in lines[:5]),
-                ", ..." * (len(lines) > 5),
-            )
+        changed = ", ".join(l[3:] for l in lines[:5]) + ", ..." * (len(lines) > 5)
+        msg = (
+            "%s: %s has uncommitted changes to tracked files (%s); commit or stash them"
         )
+        raise UpstreamError(msg % (name, path, changed))
     return path
 
 
@@ -135,20 +129,12 @@ def _apply(name: str, tree: str, patch: Optional[str] = None) -> Optional[str]:
     for args in (["apply", "--check"], ["apply"]):
         p = _git(args + ["-v", "--whitespace=error", patch], tree, env)
         # -v names a hunk applied at an offset; only these two kinds of line are clean
-        noise = [
-            l
-            for l in (p.stdout + p.stderr).splitlines()
-            if l.strip()
-            and not re.match(r"^Checking patch .*\.\.\.$", l)
-            and not re.match(r"^Applied patch .* cleanly\.$", l)
-        ]
+        clean = r"^(Checking patch .*\.\.\.|Applied patch .* cleanly\.)$"
+        lines = (p.stdout + p.stderr).splitlines()
+        noise = [l for l in lines if l.strip() and not re.match(clean, l)]
         if p.returncode != 0 or noise:
-            return "git %s %s failed:\n%s%s" % (
-                " ".join(args),
-                patch,
-                p.stdout,
-                p.stderr,
-            )
+            msg = "git %s %s failed:\n%s%s"
+            return msg % (" ".join(args), patch, p.stdout, p.stderr)
     return None
 
 
@@ -202,25 +188,16 @@ def run_child(
     )
     env.setdefault("PYTHONHASHSEED", "0")
     cmd = [py, "-m", "spg_motion.verify.upstream._child", name, role, tree, work]
+    pipe = dict(stdout=subprocess.PIPE, stderr=subprocess.PIPE, universal_newlines=True)
     try:
-        p = subprocess.run(
-            cmd,
-            cwd=work,
-            env=env,
-            stdout=subprocess.PIPE,
-            stderr=subprocess.PIPE,
-            universal_newlines=True,
-            timeout=timeout,
-        )
+        p = subprocess.run(cmd, cwd=work, env=env, timeout=timeout, **pipe)
         rc, out, err = p.returncode, p.stdout, p.stderr
     except subprocess.TimeoutExpired as e:
         rc, out, err = -1, _text(e.stdout), _text(e.stderr) + "\ntimed out"
     rows = _parse(out)
     if rc != 0:
-        sys.stderr.write(
-            "---- %s %s child (%s) exited with %s ----\n%s\n%s\n----\n"
-            % (name, role, " ".join(cmd), rc, out, err)
-        )
+        msg = "---- %s %s child (%s) exited with %s ----\n%s\n%s\n----\n"
+        sys.stderr.write(msg % (name, role, " ".join(cmd), rc, out, err))
         rows.append(Row("%s child exits 0 (exit status %s)" % (role, rc), 1, 1.0, 0.0))
     return rows
 
@@ -248,39 +225,28 @@ def run(
     if python is not None:
         found = shutil.which(python)
         if found is None:
-            raise UpstreamError(
-                "%s: interpreter %s is not an executable" % (name, python)
-            )
+            msg = "%s: interpreter %s is not an executable"
+            raise UpstreamError(msg % (name, python))
         python = found
     check_checkout(name, path)
     if keep is not None and os.path.exists(keep) and os.listdir(keep):
         raise UpstreamError("%s: keep directory %s is not empty" % (name, keep))
     tmp = keep or tempfile.mkdtemp(prefix="spg-%s-" % name)
     try:
+
+        def named(rows):
+            return [r._replace(check=name + ": " + r.check) for r in rows]
+
         base, patched, err = prepare(name, path, os.path.join(tmp, "trees"))
-        rows = [
-            Row(
-                "patch applies (git apply, no fuzz, no whitespace warning)",
-                1,
-                float(err is not None),
-                0.0,
-            )
-        ]
+        check = "patch applies (git apply, no fuzz, no whitespace warning)"
+        rows = [Row(check, 1, float(err is not None), 0.0)]
         if err is not None:
             sys.stderr.write(err + "\n")
-            return [
-                Row("%s: %s" % (name, r.check), r.cases, r.err, r.tol) for r in rows
-            ]
+            return named(rows)
         compare, cerr = prepare_compare(name, patched, os.path.join(tmp, "trees"))
         if compare is not None:
-            rows.append(
-                Row(
-                    "comparison patch applies on top (git apply, no fuzz)",
-                    1,
-                    float(cerr is not None),
-                    0.0,
-                )
-            )
+            check = "comparison patch applies on top (git apply, no fuzz)"
+            rows.append(Row(check, 1, float(cerr is not None), 0.0))
             if cerr is not None:
                 sys.stderr.write(cerr + "\n")
         work = os.path.join(tmp, "work")
@@ -290,12 +256,11 @@ def run(
             trees.append((ROLES[2], compare))
         for role, tree in trees:
             if role != ROLES[0] and any(not r.ok for r in rows):
-                rows.append(
-                    Row("%s child skipped (an earlier step failed)" % role, 1, 1.0, 0.0)
-                )
+                check = "%s child skipped (an earlier step failed)" % role
+                rows.append(Row(check, 1, 1.0, 0.0))
                 break
             rows += run_child(name, role, tree, work, python, timeout)
-        return [Row("%s: %s" % (name, r.check), r.cases, r.err, r.tol) for r in rows]
+        return named(rows)
     finally:
         if keep is None:
             shutil.rmtree(tmp, ignore_errors=True)

@@ -14,7 +14,7 @@ import json
 import os
 import sys
 import warnings
-from typing import Any, Callable, Dict, Iterable, Iterator, List, Optional, Sequence
+from typing import Any, Callable, Dict, Iterable, List, Optional, Sequence
 from typing import Tuple
 
 import torch
@@ -118,9 +118,8 @@ def host_read_row(reads: int, base: Dict[str, Any]) -> Row:
     """Host reads of one loop: patched with SPG on (reads) and the adapter == unpatched (base's counts)."""
     err = abs(reads - base["host_reads_off"])
     err += abs(base["host_reads_adapter"] - base["host_reads_off"])
-    return Row(
-        "SPG on, default interval: no extra host read (patch, adapter)", 2, err, 0.0
-    )
+    check = "SPG on, default interval: no extra host read (patch, adapter)"
+    return Row(check, 2, err, 0.0)
 
 
 class LoggingMock(MockDenoiser):
@@ -207,20 +206,21 @@ def bit_diff(a: torch.Tensor, b: torch.Tensor) -> float:
     return float((a.double() - b.double()).abs().max())
 
 
+def vendored(path: str, project: str, module) -> bool:
+    """The file at path is byte-identical to the project's file, and module was imported from it."""
+    with open(path, "rb") as f, open(project, "rb") as g:
+        same = f.read() == g.read()
+    return same and os.path.realpath(module.__file__) == os.path.realpath(path)
+
+
 def vendored_row(tree: str, spg_core, upstream=None) -> Row:
     """The patched tree's spg_core.py is the project's and the one imported (and upstream's module from TREE)."""
-    with open(os.path.join(tree, "spg_core.py"), "rb") as f:
-        a = f.read()
-    with open(CORE, "rb") as f:
-        b = f.read()
     tree = os.path.realpath(tree)
-    used = os.path.realpath(spg_core.__file__) == os.path.join(tree, "spg_core.py")
-    ok = a == b and used
+    ok = vendored(os.path.join(tree, "spg_core.py"), CORE, spg_core)
     if upstream is not None:
         ok = ok and os.path.realpath(upstream.__file__).startswith(tree + os.sep)
-    return Row(
-        "patched tree imports its spg_core.py == project's", 1, float(not ok), 0.0
-    )
+    check = "patched tree imports its spg_core.py == project's"
+    return Row(check, 1, float(not ok), 0.0)
 
 
 # ---------------------------------------------------------------- guided-diffusion loops
@@ -239,8 +239,8 @@ def float64_sampling(module: str = "diffusion.gaussian_diffusion"):
     """
     gd = importlib.import_module(module)
 
-    extract, randn, randn_like = gd._extract_into_tensor, torch.randn, torch.randn_like
-    dtype = torch.get_default_dtype()
+    saved = gd._extract_into_tensor, torch.randn, torch.randn_like
+    randn, dtype = torch.randn, torch.get_default_dtype()
 
     def extract64(arr, timesteps, broadcast_shape):
         res = torch.from_numpy(arr).to(device=timesteps.device)[timesteps]
@@ -257,20 +257,13 @@ def float64_sampling(module: str = "diffusion.gaussian_diffusion"):
     def randn_like32(x, **kw):
         return randn(x.shape, dtype=torch.float32, device=x.device).to(x.dtype)
 
-    gd._extract_into_tensor, torch.randn, torch.randn_like = (
-        extract64,
-        randn32,
-        randn_like32,
-    )
+    new = extract64, randn32, randn_like32
+    gd._extract_into_tensor, torch.randn, torch.randn_like = new
     torch.set_default_dtype(torch.float64)
     try:
         yield
     finally:
-        gd._extract_into_tensor, torch.randn, torch.randn_like = (
-            extract,
-            randn,
-            randn_like,
-        )
+        gd._extract_into_tensor, torch.randn, torch.randn_like = saved
         torch.set_default_dtype(dtype)
 
 
@@ -345,51 +338,55 @@ def old_args(model_path: str) -> argparse.Namespace:
         return argparse.Namespace(**json.load(f))
 
 
+def flags_err(
+    cases: Sequence[Tuple[str, Any, Any]], parse: Callable, ok: Callable
+) -> int:
+    """(parser, flags, want) cases where ok(parse(parser, flags), want) is false or raises (exit too)."""
+    bad = 0
+    for parser, flags, want in cases:
+        try:
+            good = ok(parse(parser, flags), want)
+        except BaseException as e:  # SystemExit too
+            sys.stderr.write("%s %s: %r\n" % (parser, flags, e))
+            good = False
+        if not good:
+            sys.stderr.write("flags %s %s did not give %s\n" % (parser, flags, want))
+        bad += int(not good)
+    return bad
+
+
 def good_flags_err(
-    good: Sequence[Tuple[str, Sequence[str], Tuple[Any, ...]]],
-    model_path: str,
-    steps: int,
+    good: Sequence[Tuple[str, Any, Tuple[Any, ...]]], model_path: str, steps: int
 ) -> int:
     """(parser, flags, settings) cases whose args or create_gaussian_diffusion(args) differ (or steps do)."""
     from utils.model_util import create_gaussian_diffusion
 
-    bad = 0
-    for parser, flags, want in good:
-        try:
-            args = parse(parser, model_path, flags)
-            d = create_gaussian_diffusion(args)
-            ok = (
-                settings_of(args) == want
-                and settings_of(d) == want
-                and d.num_timesteps == steps
-            )
-        except BaseException as e:  # SystemExit too
-            sys.stderr.write("%s %s: %r\n" % (parser, flags, e))
-            ok = False
-        if not ok:
-            sys.stderr.write("flags %s %s did not give %s\n" % (parser, flags, want))
-        bad += int(not ok)
-    return bad
+    def ok(args, want):
+        d = create_gaussian_diffusion(args)
+        return settings_of(args) == want == settings_of(d) and d.num_timesteps == steps
+
+    return flags_err(good, lambda p, f: parse(p, model_path, f), ok)
 
 
-def bad_flags_err(
-    bad: Sequence[Tuple[str, Sequence[str], str]], model_path: str
-) -> int:
-    """(parser, flags, flag) cases that do not exit 2 with a parser error naming flag."""
+def bad_flags_err(bad: Sequence[Tuple[str, Any, str]], parse_flags) -> int:
+    """(parser, flags, names) cases that do not exit 2 with a parser error naming each of names
+    ('--a' or '--a and --b'); parse_flags(parser, flags), or a model path for parse().
+    """
+    if isinstance(parse_flags, str):
+        path = parse_flags
+        parse_flags = lambda p, f: parse(p, path, f)  # noqa: E731
     n = 0
-    for parser, flags, name in bad:
-        err = io.StringIO()
-        code = None
+    for parser, flags, names in bad:
+        err, code = io.StringIO(), None
         try:
             with contextlib.redirect_stderr(err):
-                parse(parser, model_path, flags)
+                parse_flags(parser, flags)
         except SystemExit as e:
             code = e.code
-        ok = code == 2 and name in err.getvalue()
+        ok = code == 2 and all(x in err.getvalue() for x in names.split(" and "))
         if not ok:
-            sys.stderr.write(
-                "bad flags %s %s: exit %r, %r\n" % (parser, flags, code, err.getvalue())
-            )
+            msg = "bad flags %s %s: exit %r, %r\n"
+            sys.stderr.write(msg % (parser, flags, code, err.getvalue()))
         n += int(not ok)
     return n
 
@@ -442,15 +439,36 @@ def spg_cli_rows(
     """SPG's CLI rows of an MDM-style parser_util: good (parser, flags, settings) reach args and the
     diffusion (row named check); bad exit 2 naming the flag; absent (the upstream's row, or None);
     make(kwargs) raises a ValueError naming each of BAD_KWARGS."""
-    rows = [
-        Row(check, len(good), good_flags_err(good, model_path, steps), 0.0),
-        Row(
-            "bad SPG flags: parser error naming the flag",
-            len(bad),
-            bad_flags_err(bad, model_path),
-            0.0,
-        ),
-    ]
+    bad_check = "bad SPG flags: parser error naming the flag"
+    rows = [Row(check, len(good), good_flags_err(good, model_path, steps), 0.0)]
+    rows += [Row(bad_check, len(bad), bad_flags_err(bad, model_path), 0.0)]
     check = "bad spg_* kwargs: ValueError naming the argument"
     kwargs = Row(check, len(BAD_KWARGS), value_error_err(make, BAD_KWARGS), 0.0)
     return rows + ([absent] if absent is not None else []) + [kwargs]
+
+
+def compare_cli_rows(
+    work: str,
+    model_path: str,
+    good: Sequence[Tuple[str, Any, Dict[str, Any]]],
+    bad: Sequence[Tuple[str, Any, str]],
+    old: Optional[argparse.Namespace] = None,
+    make: Optional[Callable[[Dict[str, Any]], Any]] = None,
+    parse_flags: Optional[Callable[[str, Any], Any]] = None,
+) -> List[Row]:
+    """methods.cli_rows through the tree's parsers on the model at model_path: absent = train args
+    (WORK/train-compare) and old (default: model_path's args.json); bad kwargs through make
+    (default: spaced_x0 over 50 steps); parse_flags(parser, flags) (default: parse on model_path).
+    """
+    from utils import parser_util
+    from utils.model_util import create_gaussian_diffusion
+
+    from spg_motion.verify.upstream import methods
+
+    with argv(["train", "--save_dir", os.path.join(work, "train-compare")]):
+        absent = [parser_util.train_args(), old or old_args(model_path)]
+    parse_flags = parse_flags or (lambda p, f: parse(p, model_path, f))
+    make = make or (lambda kw: spaced_x0(50, [50], **kw))
+    return methods.cli_rows(
+        good, bad, parse_flags, create_gaussian_diffusion, absent, make
+    )

@@ -23,8 +23,12 @@ from typing import Any, Dict, List
 import numpy as np
 import torch
 
+from spg_motion.adapters.condmdi import enable_spg
+from spg_motion.verify import reference as ref
+from spg_motion.verify.mocks import make_mask
 from spg_motion.verify.table import Row
 from spg_motion.verify.upstream import common, contract, gdconfig, methods, stubs
+from spg_motion.verify.upstream.gdconfig import row
 
 B, NFEATS, T, STEPS = 3, 263, 196, 1000
 SHAPE = (B, NFEATS, 1, T)
@@ -35,10 +39,9 @@ CFG_SCALE = [2.5, 1.5, 4.0]  # per-sample y['text_scale'] (CondMDI: guidance_par
 KEYFRAMES = dict(edit_mode="benchmark_sparse", trans_length=20, n_keyframes=5)
 KEYFRAMES.update(feature_mode="pos_rot_vel", get_joint_mask=True)
 MOCK_SEED = {"t2m": 21, "keyframe": 22}
-# Errors are max |a - b| / max(1, |b|) against the float64 reference.
-STEP_TOL = (
-    2e-5  # one float32 p_mean_variance step (eps: times sqrt(abar), see _step_errs)
-)
+# Errors are max |a - b| / max(1, |b|) against the float64 reference. One float32
+# p_mean_variance step (eps: times sqrt(abar), see _step_errs):
+STEP_TOL = 2e-5
 # ... with reconstruction guidance at weight 20: its gradient step (20 sqrt(abar) / 2 times a
 # gradient through the model) multiplies the float32 rounding of the main call.
 STEP_TOL_RECG = 5e-4
@@ -48,9 +51,8 @@ STEP_TOL_RECG = 5e-4
 # with SPG off, the float64 rows that every case agrees to F64_TOL once float32 is out of the way.
 LOOP_TOL = 1e-4  # x0, no CFG, ancestral
 LOOP_TOL_AMPLIFIED = 3e-2
-GRAD_TOL = (
-    1e-4  # d pred_xstart / dx with SPG == (1 + s) * without: max |a - b| / max |b|
-)
+# d pred_xstart / dx with SPG == (1 + s) * without: max |a - b| / max |b|
+GRAD_TOL = 1e-4
 GMD = (0.1, 7, 0.0, 1.0)  # --spg_preset gmd, a first try without CFG
 GMD_CFG = (0.25, 3, 0.0, 1.0)  # --spg_preset gmd-cfg, a first try with CFG
 MDM_H = (0.3, 5, 0.0, 1.0)  # --spg_preset mdm-humanml3d
@@ -61,18 +63,14 @@ def _case(name: str, settings, method: str = "spg", **kw) -> methods.Case:
     """A case; extra from the name (kind, loop, spacing, cfg, eps, fp16, grad: cond_fn_with_grad) and kw (impute, recg, ref, spg_kernel)."""
     x = dict(name=name, kind="keyframe" if "keyframe" in name else "t2m", ref=True)
     x.update(loop="ddpm" if "ddpm" in name else "ddim", eps=" eps" in name)
-    x.update(
-        spacing="ddim100" if "ddim100" in name else [1000 if "1000+" in name else 50]
-    )
+    n = 1000 if "1000+" in name else 50
+    x.update(spacing="ddim100" if "ddim100" in name else [n])
     x.update(cfg="+cfg" in name, fp16="fp16" in name, grad="with_grad" in name, **kw)
+    # whether the main calls run with grad: the _with_grad loops (ddim_sample_loop always), recg
+    x["main_grad"] = bool(x["grad"] or x.get("recg") or x["loop"] == "ddim")
     if method == "spg":
-        return contract.spg(name, *settings, cfg=x["cfg"], grad=_with_grad(x), extra=x)
-    return methods.Case(name, method, settings, x["cfg"], _with_grad(x), x)
-
-
-def _with_grad(x: Dict[str, Any]) -> bool:
-    """Whether the main calls run with grad: the _with_grad loops (ddim_sample_loop always), recg."""
-    return bool(x["grad"] or x.get("recg") or x["loop"] == "ddim")
+        return contract.spg(name, *settings, cfg=x["cfg"], grad=x["main_grad"], extra=x)
+    return methods.Case(name, method, settings, x["cfg"], x["main_grad"], x)
 
 
 CASES = [
@@ -90,9 +88,8 @@ CASES = [
     _case("keyframe ddim100 fp16", GMD),
     # conditional_synthesis with zero_keyframe_loss: the keyframe model, imputation to the end
     _case("keyframe ddpm50 imputation", GMD, impute=0),
-    _case(
-        "edit ddpm50 imputation", GMD, impute=0
-    ),  # its loop reads t itself: HOST_CASE
+    # (HOST_CASE: its loop reads t itself)
+    _case("edit ddpm50 imputation", GMD, impute=0),
     # README: --imputate --stop_imputation_at 1 --reconstruction_guidance --reconstruction_weight
     # 20, with CFG. No reference: on the untrained mock, reconstruction guidance at CondMDI's
     # weight is an unstable feedback (SPG off, float32 and float64 differ by O(100) after 50
@@ -105,18 +102,17 @@ CASES = [
 # the host-read check's second loop (the first: CASES[0], the contract's)
 HOST_CASE = 10
 ICG, SG = dict(icg_scale=0.5), dict(sg_scale=0.3, sg_shift=40)
-POST = dict(spg_scale=0.25, spg_noise="posterior")
+P, POST = "spg_posterior", dict(spg_scale=0.25, spg_noise="posterior")
 COMPARE = [
     _case("icg t2m ddpm50", ICG, "icg"),
     _case("icg t2m ddpm50+cfg", ICG, "icg"),
     _case("icg keyframe ddim100 fp16 (keyframes kept)", ICG, "icg"),
     _case("sg t2m ddpm on ddim100 with_grad (dt 40 of 1000)", SG, "sg"),
     _case("sg keyframe ddpm50+cfg", dict(SG, sg_shift=20), "sg"),
-    _case(
-        "spg posterior t2m ddpm50+cfg with_grad", POST, "spg_posterior", spg_kernel=3
-    ),
+    _case("spg posterior t2m ddpm50+cfg with_grad", POST, P, spg_kernel=3),
 ]
-# this process's float32 runs, (case, settings) -> (sample, log), and references, (case, seed) -> x0
+# this process's float32 runs, (case, settings) -> (sample, log), and references,
+# (case, seed, SPG on) -> x0
 RUNS = {}  # type: Dict[Any, Any]
 REFS = {}  # type: Dict[Any, torch.Tensor]
 
@@ -124,53 +120,26 @@ REFS = {}  # type: Dict[Any, torch.Tensor]
 def make(tree: str, work: str, role: str) -> contract.Upstream:
     """CondMDI at tree for the shared rows (stand-ins, np.float shim; args.json of two models in work)."""
     common.setup(np_float=True)
-    stubs.install(
-        "spacy", "clip", "einops", "smplx", *stubs.missing("scipy", "matplotlib")
-    )
-    from diffusion import gaussian_diffusion
-
-    from spg_motion.adapters.condmdi import enable_spg
-
+    optional = stubs.missing("scipy", "matplotlib")
+    stubs.install("spacy", "clip", "einops", "smplx", *optional)
     paths = gdconfig.write_model_dirs(work, "condmdi-", MODELS)
-
-    def from_args(overrides: Dict[str, Any]):
-        from utils.model_util import create_gaussian_diffusion
-
-        args = gdconfig.old_args(common.parse("generate_args", paths["ddim"], []))
-        vars(args).update(overrides)
-        return create_gaussian_diffusion(args)
-
-    def on(case):  # this role's SPG: the adapter on the unpatched tree, else the patch
-        s = common.settings_of(case.settings)
-        return (
-            enable_spg(_diffusion(case, None), *s)
-            if role == "base"
-            else _diffusion(case, s)
-        )
-
+    on = gdconfig.role_spg(role, _diffusion, enable_spg)
+    good, bad = COMPARE_GOOD, COMPARE_BAD
     return contract.Upstream(
         name="condmdi",
         cases=CASES,
         compare=COMPARE,
         diffusion=_diffusion,
-        adapter=lambda d, case: enable_spg(d, *common.settings_of(case.settings)),
         sample=_sample,
         reference=_reference,
-        float64=common.float64_sampling,
-        calls_per_step=lambda case: 2 if case.cfg else 1,
-        steps=lambda d: (d.timestep_map[::-1], d.original_num_steps),
         groups=_groups,
         compare_tol=LOOP_TOL_AMPLIFIED,
-        vendored=lambda: common.vendored_row(
-            tree, __import__("spg_core"), gaussian_diffusion
-        ),
-        from_args=from_args,
+        from_args=gdconfig.from_args(paths["ddim"]),
         cli=lambda: _cli_rows(work, paths),
-        compare_cli=lambda: gdconfig.compare_cli_rows(
-            work, paths["model"], COMPARE_GOOD, COMPARE_BAD, _plain
-        ),
+        compare_cli=lambda: gdconfig.compare_cli_rows(work, paths["model"], good, bad),
         extra=lambda role, saved: _extra(role, saved, on),
         seed=lambda i: 3000 + i,
+        **contract.guided(tree, enable_spg),
     )
 
 
@@ -192,26 +161,16 @@ def _diffusion(case, settings):
     return gdconfig.diffusion(case.extra, settings, case.extra["eps"])
 
 
-def _plain(spacing, settings=None):
-    """The x0 SpacedDiffusion of the CLI checks at this spacing."""
-    return gdconfig.diffusion(dict(spacing=spacing), settings, False)
-
-
-class _Mock(common.LoggingMock):
-    """CondMDI's UNet call on [B, 263, 1, T]; logs (timesteps, grad enabled, in enabled autocast) per call."""
+class _Mock(gdconfig.Mock):
+    """CondMDI's UNet call on [B, 263, 1, T]; logs (timesteps, grad, in enabled autocast, float32)."""
 
     def __init__(self, kind: str, pred: str) -> None:
         super().__init__(NFEATS, pred=pred, layout="bcft", seed=MOCK_SEED[kind])
         self.keyframe_conditioned = kind == "keyframe"
         self.cond_mode = "text"  # what CondMDI's ClassifierFreeSampleModel accepts
 
-    def record(self, x):
-        return (gdconfig.in_autocast(),)
-
     def forward(self, x, timesteps, y=None, obs_x0=None, obs_mask=None):
-        if (
-            self.keyframe_conditioned
-        ):  # as MDM_UNET: obs_x0 on the keys, the mask an input
+        if self.keyframe_conditioned:  # as MDM_UNET: obs_x0 on the keys, mask an input
             x = obs_x0 * obs_mask + x * (~obs_mask)
             x = x + 0.25 * obs_mask.to(x.dtype)
         return super().forward(x, timesteps, y)
@@ -224,12 +183,7 @@ def _model(x: Dict[str, Any], reference: bool = False):
     if not x["cfg"]:
         return mock, mock
     if reference:
-
-        def cfg(z, ts, y=None, **kw):
-            c, u = mock(z, ts, y, **kw), mock(z, ts, dict(y, uncond=True), **kw)
-            return u + y["text_scale"].to(z.dtype).view(-1, 1, 1, 1) * (c - u)
-
-        return cfg, mock
+        return gdconfig.cfg64(mock, "text_scale"), mock
     from model.cfg_sampler import ClassifierFreeSampleModel
 
     return ClassifierFreeSampleModel(mock), mock
@@ -238,8 +192,6 @@ def _model(x: Dict[str, Any], reference: bool = False):
 def _kwargs(x: Dict[str, Any]) -> Dict[str, Any]:
     """model_kwargs as CondMDI's scripts build them (synthesize, conditional_synthesis, edit)."""
     from utils.editing_util import get_keyframes_mask
-
-    from spg_motion.verify.mocks import make_mask
 
     y = dict(mask=make_mask(LENGTHS, T), lengths=torch.tensor(LENGTHS))
     y.update(text=list(TEXTS), diffusion_steps=STEPS)
@@ -271,14 +223,11 @@ def _sample(d, case, seed: int):
     """One CondMDI loop of the case: (sample float32 [B, 263, 1, T], the mock's log); kept in RUNS."""
     x = case.extra
     model, mock = _model(x)
-    loop = d.p_sample_loop if x["loop"] == "ddpm" else d.ddim_sample_loop
-    kw = dict(clip_denoised=False, progress=False, cond_fn_with_grad=x["grad"])
-    torch.manual_seed(seed)
-    with gdconfig.recording_amp(x["fp16"]):
-        out = loop(model, SHAPE, model_kwargs=_kwargs(x), **kw).detach().clone()
+    kw = dict(clip_denoised=False, cond_fn_with_grad=x["grad"])
+    out = gdconfig.run_loop(d, x, model, SHAPE, _kwargs(x), seed, **kw)
     state = getattr(d, "_spg_adapter", None)  # the settings the diffusion runs with
-    keys = ("scale", "kernel", "start", "stop")
-    on = tuple(state[k] if state else getattr(d, "spg_" + k, None) for k in keys)
+    keys = gdconfig.SPG_KEYS
+    on = tuple(state[k[4:]] if state else getattr(d, k, None) for k in keys)
     if out.dtype == torch.float32:
         RUNS[case.name, on] = (out, mock.log)
     return out, mock.log
@@ -287,26 +236,25 @@ def _sample(d, case, seed: int):
 # ---------------------------------------------------------------- the float64 reference
 
 
-def _reference(case, seed: int) -> torch.Tensor:
-    """spg_motion.verify.reference.sample of the case with its method on (float64; kept in REFS)."""
-    x, key = case.extra, (case.name, seed)
-    if key in REFS:
-        return REFS[key]
-    if case.method == "spg":
-        REFS[key] = _spg_reference(x, common.settings_of(case.settings), seed)
-        return REFS[key]
-    model, mock = _model(x, reference=True)
-    pred, kwargs = "eps" if x["eps"] else "x0", lambda: _kwargs(x)
-    REFS[key] = gdconfig.reference_sample(
-        case, seed, model, mock, SHAPE, kwargs, pred, LENGTHS, T
-    )
+def _reference(case, seed: int, on: bool = True) -> torch.Tensor:
+    """reference.sample of the case, its method on (or SPG off), float64 (kept in REFS); the
+    keyframe paths (imputation, recg) driven by _guided_x0."""
+    x, key = case.extra, (case.name, seed, on)
+    if key not in REFS:
+        model, mock = _model(x, reference=True)
+        pred, spg = "eps" if x["eps"] else "x0", on
+        if case.method == "spg" and ("impute" in x or x.get("recg")):
+            x0 = _guided_x0(x, common.settings_of(case.settings) if on else None)
+            index = {t: k for k, t in enumerate(_schedule(x)[1])}
+            model = lambda z, ts, **kw: x0(z, index[int(ts[0])], kw)  # noqa: E731
+            pred, spg = "x0", False  # SPG inside x0
+        args = mock.encode_text, SHAPE, _kwargs(x), pred, spg
+        REFS[key] = gdconfig.reference(case, seed, model, *args)
     return REFS[key]
 
 
 def _schedule(x: Dict[str, Any]):
     """(respaced betas float64 [N], timestep map, abar list [N]) from spg_motion.verify.reference."""
-    from spg_motion.verify import reference as ref
-
     steps = gdconfig.use_timesteps(x["spacing"])
     betas, tmap = ref.respace(ref.betas_for("cosine", STEPS), steps)
     return betas, tmap, [float(a) for a in np.cumprod(1.0 - np.asarray(betas))]
@@ -325,8 +273,6 @@ def _clean_fn(x: Dict[str, Any]):
 
 def _guided_x0(x: Dict[str, Any], spg):
     """x0(x_t [B, 263, 1, T], spaced t, kwargs) float64: reference.spg (spg None: off) on the clean prediction, then CondMDI's overwrite."""
-    from spg_motion.verify import reference as ref
-
     _, tmap, abar = _schedule(x)
     n, clean = len(tmap), _clean_fn(x)
     scale, kernel, start, stop = spg or common.OFF
@@ -367,69 +313,24 @@ def _guided_x0(x: Dict[str, Any], spg):
     return x0
 
 
-def _spg_reference(x: Dict[str, Any], spg, seed: int) -> torch.Tensor:
-    """reference.sample with its own SPG at spg (None: off), or driven by _guided_x0 on a keyframe path; float64."""
-    from spg_motion.verify import reference as ref
-    from spg_motion.verify.mocks import make_mask
-
-    betas, tmap, _ = _schedule(x)
-    kw = _kwargs(x)
-    torch.manual_seed(seed)
-    with torch.no_grad():
-        if "impute" in x or x.get("recg"):
-            x0, index = _guided_x0(x, spg), {t: k for k, t in enumerate(tmap)}
-
-            def model(z, ts, **kw):
-                return x0(z, index[int(ts[0])], kw)
-
-            return ref.sample(
-                model, SHAPE, betas, tmap, method=x["loop"], model_kwargs=kw
-            )
-        g = None
-        if spg is not None:
-            g = dict(zip(("scale", "kernel", "start", "stop"), spg))
-            g.update(dim=-1, mask=make_mask(LENGTHS, T))
-        model, pred = _model(x, reference=True)[0], "eps" if x["eps"] else "x0"
-        return ref.sample(
-            model,
-            SHAPE,
-            betas,
-            tmap,
-            method=x["loop"],
-            pred=pred,
-            model_kwargs=kw,
-            spg=g,
-        )
-
-
 def _step_errs(x: Dict[str, Any], spg, d) -> Dict[str, float]:
     """One p_mean_variance of d at 6 steps from random x_t [B, 263, 1, T] vs _guided_x0: err, keys, reverse (below)."""
-    from spg_motion.verify import reference as ref
-
     n, (_, tmap, abar) = d.num_timesteps, _schedule(x)
     x0, clean = _guided_x0(x, spg), _clean_fn(x)
     scale, kernel, start, stop = spg
-    err, keys_err, reverse = 0.0, 0.0, float("inf")
-    for k, i in enumerate(sorted({0, 1, n // 3, n // 2, n - 2, n - 1})):
-        t, g = n - 1 - i, torch.Generator()
-        g.manual_seed(100 + k)
-        z, (model, _), kw = torch.randn(SHAPE, generator=g), _model(x), _kwargs(x)
-        ts = torch.full((B,), t, dtype=torch.long)
-        torch.manual_seed(50 + k)
-        with torch.no_grad(), gdconfig.recording_amp(x["fp16"]):
-            got = d.p_mean_variance(model, z, ts, clip_denoised=False, model_kwargs=kw)
-        got = got["pred_xstart"]
-        torch.manual_seed(50 + k)
-        want = x0(z, t, kw)
+    keys_err, reverse = [0.0], [float("inf")]
+
+    def want(i, t, z, kw):
         # err: max rel. error of pred_xstart (eps: times sqrt(abar_t), x0's float32 condition)
-        a = math.sqrt(abar[t]) if x["eps"] else 1.0
-        err = max(err, common.rel_err(got, want) * a)
+        return x0(z, t, kw), math.sqrt(abar[t]) if x["eps"] else 1.0
+
+    def also(k, i, t, z, kw, got, x0_t):
         if "impute" not in x or t < x["impute"]:
-            continue
+            return
         y = kw["y"]
         keys, target = y["inpainting_mask"] & y["mask"], y["inpainted_motion"]
         # keys: max |pred_xstart - target| on the keys of imputing steps (0: a hard constraint)
-        keys_err = max(keys_err, float((got - target).abs()[keys].max()))
+        keys_err[0] = max(keys_err[0], float((got - target).abs()[keys].max()))
         if scale != 0 and ref.guided_step(i, n, start, stop) and not x.get("recg"):
             # reverse: min rel. difference to the reverse order (SPG after the overwrite)
             ab, ts0 = abar[t], torch.full((B,), tmap[t], dtype=torch.long)
@@ -438,8 +339,11 @@ def _step_errs(x: Dict[str, Any], spg, d) -> Dict[str, float]:
                 hat = torch.where(keys, target.double(), clean(z.double(), ts0, ab, kw))
                 weak = lambda v: clean(v, ts0, ab, kw)  # noqa: E731
                 rev = ref.spg(weak, hat, ab, scale, kernel, -1, y["mask"])
-            reverse = min(reverse, common.rel_err(rev, want))
-    return dict(err=err, keys=keys_err, reverse=reverse)
+            reverse[0] = min(reverse[0], common.rel_err(rev, x0_t))
+
+    fresh = lambda: (_model(x)[0], _kwargs(x))  # noqa: E731
+    err = gdconfig.step_err(d, SHAPE, fresh, x["fp16"], want, also)
+    return dict(err=err, keys=keys_err[0], reverse=reverse[0])
 
 
 # ---------------------------------------------------------------- CondMDI's own rows
@@ -453,7 +357,6 @@ OWN = {  # the checks of CondMDI's own rows (patch, adapter: both roles' SPG)
     "no_grad": "SPG on: main calls with grad only where CondMDI has it (with_grad loops, recg), weak calls never (patch, adapter)",
     "grad": "SPG on: weak term detached, d pred_xstart/dx = (1+s) x unguided (patch, adapter)",
     "amp": "SPG on, conf.fp16: every call (main, weak) inside autocast(enabled) (patch, adapter)",
-    "adapter": "adapter on unpatched vs reference",
     "reads": "SPG on, default interval, imputation loop: no extra host read (patch, adapter)",
 }
 
@@ -489,9 +392,9 @@ def _extra(role: str, saved: Dict[str, Any], on) -> List[Row]:
 
 def _own_rows(base: Dict[str, Any], mine: Dict[str, Any]) -> List[Row]:
     """CondMDI's own rows from both roles' measurements (base's in base['condmdi']) and RUNS."""
-    theirs, v = base["condmdi"], {}  # type: Dict[str, Any], Dict[Any, List[float]]
+    theirs, v = base["condmdi"], {}  # type: Dict[str, Any], Dict[str, List[float]]
     add = lambda key, *errs: v.setdefault(key, []).extend(errs)  # noqa: E731
-    for i, case in enumerate(CASES):
+    for case in CASES:
         x, s, got = case.extra, common.settings_of(case.settings), base[case.name]
         a, b = mine[case.name], theirs[case.name]
         add(_step_kind(x), a["step"]["err"], b["step"]["err"])
@@ -501,7 +404,9 @@ def _own_rows(base: Dict[str, Any], mine: Dict[str, Any]) -> List[Row]:
         for calls in (contract.steps_log(log), got["adapter"][1]):
             # with_grad loops: main calls with grad, weak ones without; else nothing has grad
             bad = sum(int(g) for _, g in calls)
-            add("no_grad", common.no_grad_err(calls, want, k) if _with_grad(x) else bad)
+            if x["main_grad"]:
+                bad = common.no_grad_err(calls, want, k)
+            add("no_grad", bad)
         if x["fp16"]:
             add("amp", *[int(not f) for f in a["amp"] + b["amp"]])
         if "impute" in x:
@@ -512,30 +417,23 @@ def _own_rows(base: Dict[str, Any], mine: Dict[str, Any]) -> List[Row]:
             keys, target = y["inpainting_mask"] & y["mask"], y["inpainted_motion"]
             for out in (on, got["adapter"][0]):
                 add("final", common.rel_err(out[keys], target[keys]))
-        if x["ref"]:
-            off, on = _spg_reference(x, None, 3000 + i), _reference(case, 3000 + i)
-            add(_groups(case)[1:], common.rel_err(got["off"][0], off))
-            add("adapter", common.rel_err(got["adapter"][0], on))
-    row, inf = gdconfig.row, float("inf")
-    rows = []
+    rows, inf = [], float("inf")
     for kind in sorted({_step_kind(c.extra) for c in CASES}):
         tol = STEP_TOL_RECG if kind == "reconstruction guidance" else STEP_TOL
         rows.append(row(OWN["step"] % kind, v[kind], tol, 6 * len(v[kind])))
     told = lambda e: float(not min(e, default=inf) > 100 * STEP_TOL)  # noqa: E731
-    rows += [
-        row(OWN["keys"], v["keys"]),
-        row(OWN["reverse"], v.get("reverse", []), agg=told),
-        row(OWN["final"], v["final"], 1e-6),
-    ]
-    for (what, tol), e in [(k, e) for k, e in v.items() if isinstance(k, tuple)]:
-        rows.append(row(OWN["floor"] % what, e, tol))
+    rows.append(row(OWN["keys"], v["keys"]))
+    rows.append(row(OWN["reverse"], v.get("reverse", []), agg=told))
+    rows.append(row(OWN["final"], v["final"], 1e-6))
+    floor = lambda c: _groups(c) and (OWN["floor"] % _groups(c)[1], _groups(c)[2])
+    args = CASES, 3000, base, _reference, floor, LOOP_TOL_AMPLIFIED
+    rows += gdconfig.reference_rows(*args)
     reads = abs(mine["reads"] - theirs["reads_off"])
     reads += abs(theirs["reads"] - theirs["reads_off"])
     return rows + [
         row(OWN["no_grad"], v["no_grad"], agg=sum),
         row(OWN["grad"], [mine["grad"], theirs["grad"]], GRAD_TOL),
         row(OWN["amp"], v.get("amp", []), agg=sum),
-        row(OWN["adapter"], v["adapter"], LOOP_TOL_AMPLIFIED),
         row(OWN["reads"], [reads], n=2),
     ]
 
@@ -544,12 +442,10 @@ def _own_rows(base: Dict[str, Any], mine: Dict[str, Any]) -> List[Row]:
 
 PARSERS = G, C, O, E = ("generate_args", "cond_synt_args", "our_eval_args", "eval_args")
 # args.json of a keyframe-conditioned CondMDI model and of a --use_ddim one (never loaded)
-MODELS = {
-    "model": dict(predict_xstart=True, abs_3d=True, keyframe_conditioned=True),
-    "ddim": dict(predict_xstart=True, abs_3d=True, use_ddim=True),
-}
-MODELS["model"].update(arch="unet", dataset="humanml", noise_schedule="cosine")
-MODELS["model"].update(sigma_small=True)
+X0 = dict(predict_xstart=True, abs_3d=True)
+KEYFRAME = dict(X0, keyframe_conditioned=True, arch="unet", dataset="humanml")
+MODELS = dict(model=dict(KEYFRAME, noise_schedule="cosine", sigma_small=True))
+MODELS.update(ddim=dict(X0, use_ddim=True))
 WIDE = "--spg_scale 0.5 --spg_kernel 9 --spg_start 0.2 --spg_stop 0.6"
 FLAGS = [  # (flags, settings) for each of PARSERS
     ("", common.OFF),
@@ -605,21 +501,12 @@ def _cli_rows(work: str, paths: Dict[str, str]) -> List[Row]:
     groups = ("Sampling", "Data", "Model", "Diffusion", "Training")
     fields = [dataclasses.fields(getattr(parser_util, g + "Options")) for g in groups]
     names = [{f.name for f in group} for group in fields]
-    for name in ("spg_scale", "spg_kernel", "spg_start", "spg_stop", "spg_preset"):
+    for name in gdconfig.SPG_KEYS + ("spg_preset",):
         side += int(name not in names[0]) + sum(int(name in f) for f in names[1:])
-    return [
-        Row(
-            "flags parse (%s) and reach the diffusion" % "/".join(PARSERS),
-            len(good),
-            common.good_flags_err(good, m, STEPS),
-            0.0,
-        ),
-        Row(
-            "flags in SamplingOptions (not overwritten from args.json), beside CondMDI's own",
-            28,
-            side,
-            0.0,
-        ),
-    ] + gdconfig.cli_rows(
-        work, "condmdi-train", m, paths["ddim"], BAD, NAMES, (C, O), _plain, "START_X"
-    )
+    check = "flags parse (%s) and reach the diffusion" % "/".join(PARSERS)
+    rows = [Row(check, len(good), common.good_flags_err(good, m, STEPS), 0.0)]
+    check = "flags in SamplingOptions (not overwritten from args.json), beside CondMDI's own"
+    rows.append(Row(check, 28, side, 0.0))
+    ddim = paths["ddim"]
+    cli = (work, "condmdi-train", m, ddim, BAD, NAMES, (C, O), "START_X")
+    return rows + gdconfig.cli_rows(*cli)

@@ -14,7 +14,8 @@ ends with ``child = contract.child(make)``, ``make(tree, work, role) -> Upstream
   calls without grad in grad-enabled loops; the adapter on the unpatched tree gives the patched
   bits and calls; no extra host read; an args namespace with only ``spg_scale`` and ``spg_kernel``
   guides every step; then the upstream's own rows (``extra``) and its CLI rows;
-- ``compare`` (the comparison patch on top): ``spg_motion.verify.upstream.methods.rows``.
+- ``compare`` (the comparison patch on top): ``spg_motion.verify.upstream.methods.rows`` on the
+  comparison cases (``compare``, ``compare_tol``, ``compare_cli``).
 
 ``sample`` returns the mock's own call log (``common.LoggingMock.log``: the timesteps tensor told
 to the model and whether grad was enabled, one entry per call), read here after the loop, so that
@@ -86,6 +87,40 @@ class Upstream(NamedTuple):
     seed: Callable[[int], int] = lambda i: 1000 + i
 
 
+def guided(
+    tree: str,
+    enable_spg: Callable[..., Any],
+    module: str = "diffusion.gaussian_diffusion",
+    old: Optional[Callable[[], Any]] = None,
+) -> Dict[str, Any]:
+    """The fields a guided-diffusion fork shares: its adapter, float64 loop, CFG's two calls,
+    respaced steps and vendored core, and with old() (a fresh old args namespace) from_args
+    through the tree's create_gaussian_diffusion (splat into Upstream; override what differs).
+    """
+    import importlib
+
+    gd = importlib.import_module(module)
+    extra = {}  # type: Dict[str, Any]
+    if old is not None:
+
+        def from_args(overrides: Dict[str, Any]):
+            from utils.model_util import create_gaussian_diffusion
+
+            args = old()
+            vars(args).update(overrides)
+            return create_gaussian_diffusion(args)
+
+        extra["from_args"] = from_args
+    return dict(
+        **extra,
+        adapter=lambda d, case: enable_spg(d, *common.settings_of(case.settings)),
+        float64=common.float64_sampling,
+        calls_per_step=lambda case: 2 if case.cfg else 1,
+        steps=lambda d: (d.timestep_map[::-1], d.original_num_steps),
+        vendored=lambda: common.vendored_row(tree, __import__("spg_core"), gd),
+    )
+
+
 def child(make: Callable[[str, str, str], Upstream]):
     """The child(role, tree, work) of an upstream file from make(tree, work, role)."""
 
@@ -96,7 +131,8 @@ def child(make: Callable[[str, str, str], Upstream]):
         if role == "patched":
             return iter(_patched(up, work))
         if role == "compare":
-            return iter(methods.rows(_compare(up, work), tree, up.core_dir))
+            run = lambda d, case, seed: _run(up, d, case, seed)  # noqa: E731
+            return iter(methods.rows(up, common.load_base(work, up.name), run, tree))
         raise ValueError("role must be 'base', 'patched' or 'compare', got %r" % role)
 
     return run
@@ -182,9 +218,7 @@ def _patched(up: Upstream, work: str) -> List[Row]:
             no_grad += common.no_grad_err(got["adapter"][1], want, k)
             n_grad += 2
         g64, g32, tol = up.groups(case) or (None, None, 0.0)
-        if (
-            g32 is None
-        ):  # no whole-loop reference for this case (its extra rows check it)
+        if g32 is None:  # no whole-loop reference for this case (extra rows check it)
             continue
         want_ref = up.reference(case, seed)
         if g64 is not None and up.float64 is not None:
@@ -205,9 +239,8 @@ def _patched(up: Upstream, work: str) -> List[Row]:
     for (dtype, label, tol), errs in f32.items():
         check = "SPG on: loops (%s) vs reference, %s" % (dtype, label)
         rows.append(Row(check, len(errs), common.worst(*errs), tol))
-    rows.append(
-        Row("SPG on: +1 model call per guided step, 0 unguided", n, on_calls, 0.0)
-    )
+    check = "SPG on: +1 model call per guided step, 0 unguided"
+    rows.append(Row(check, n, on_calls, 0.0))
     if n_grad:
         check = "SPG on: weak call under no_grad (with_grad loop)"
         rows.append(Row(check, n_grad, no_grad, 0.0))
@@ -248,30 +281,3 @@ def only_scale_and_kernel_row(up: Upstream) -> Row:
         "SPG on, only spg_scale and spg_kernel given (no interval): every step guided"
     )
     return Row(check, 1, float(not ok), 0.0)
-
-
-def _compare(up: Upstream, work: str) -> methods.Upstream:
-    """The upstream for methods.rows (its every-method-off runs are SPG's cases, off)."""
-    base = common.load_base(work, up.name)
-
-    def off_runs():
-        out = []
-        for i, case in enumerate(up.cases):
-            got, log = _run(up, up.diffusion(case, None), case, up.seed(i))
-            out.append((case.name, got, log))
-        return out
-
-    return methods.Upstream(
-        name=up.name,
-        cases=up.compare,
-        diffusion=up.diffusion,
-        sample=lambda d, case, seed: _run(up, d, case, seed),
-        reference=up.reference,
-        float64=up.float64,
-        calls_per_step=up.calls_per_step,
-        steps=up.steps,
-        f32_tol=up.compare_tol,
-        off_runs=off_runs,
-        base_off={c.name: base[c.name]["off"] for c in up.cases},
-        cli=up.compare_cli,
-    )

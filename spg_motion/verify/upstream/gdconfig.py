@@ -8,13 +8,25 @@ tree's modules are imported when called.
 
 import argparse
 import contextlib
-from typing import Any, Callable, Dict, List, Optional, Sequence, Tuple, Union
+import json
+import os
+import sys
+from typing import Any, Callable, Dict, List, Sequence, Tuple, Union
 
+import torch
+
+from spg_motion.verify import reference as ref
 from spg_motion.verify.table import Row
+from spg_motion.verify.upstream import common, methods
 
 STEPS = 1000
 LOOPS = {"ddpm": "p_sample_loop", "ddim": "ddim_sample_loop"}
 Settings = Union[None, Tuple[float, int, float, float], Dict[str, Any]]
+SPG_KEYS = ("spg_scale", "spg_kernel", "spg_start", "spg_stop")
+# bad spg_* settings (scale, kernel, start, stop) of a diffusion, and the field its error names
+BAD_CONFIG = [((0.1, 4, 0.0, 1.0), "spg_kernel"), ((0.1, 5, 0.0, 1.5), "spg_stop")]
+BAD_CONFIG += [((float("inf"), 5, 0.0, 1.0), "spg_scale")]
+BAD_CONFIG += [((0.1, 5, 0.7, 0.2), "spg_start")]
 
 
 def use_timesteps(spacing) -> List[int]:
@@ -39,102 +51,210 @@ def diffusion(case: Dict[str, Any], settings: Settings, eps: bool, **conf_extra:
     from diffusion import gaussian_diffusion as gd
     from diffusion.respace import DiffusionConfig, SpacedDiffusion, space_timesteps
 
-    conf = dict(
-        betas=gd.get_named_beta_schedule("cosine", STEPS, 1.0),
-        model_mean_type=gd.ModelMeanType.EPSILON if eps else gd.ModelMeanType.START_X,
-        model_var_type=gd.ModelVarType.FIXED_SMALL,
-        loss_type=gd.LossType.MSE,
-        rescale_timesteps=False,
-        clip_range=6.0,
-        fp16=bool(case.get("fp16")),
-        abs_3d=True,
-        **conf_extra,
-    )
+    betas = gd.get_named_beta_schedule("cosine", STEPS, 1.0)
+    mean = gd.ModelMeanType.EPSILON if eps else gd.ModelMeanType.START_X
+    conf = dict(betas=betas, model_mean_type=mean, loss_type=gd.LossType.MSE)
+    conf.update(model_var_type=gd.ModelVarType.FIXED_SMALL, rescale_timesteps=False)
+    conf.update(clip_range=6.0, fp16=bool(case.get("fp16")), abs_3d=True, **conf_extra)
     if isinstance(settings, dict):
         conf.update({k: v for k, v in settings.items() if k != "spg_scale" or v})
         if settings.get("spg_scale") and "spg_kernel" not in settings:
             conf["spg_kernel"] = case["spg_kernel"]
     elif settings is not None:
-        s = settings
-        conf.update(spg_scale=s[0], spg_kernel=s[1], spg_start=s[2], spg_stop=s[3])
-    return SpacedDiffusion(
-        use_timesteps=space_timesteps(STEPS, case["spacing"]),
-        conf=DiffusionConfig(**conf),
-    )
+        conf.update(zip(SPG_KEYS, settings))
+    kept = space_timesteps(STEPS, case["spacing"])
+    return SpacedDiffusion(use_timesteps=kept, conf=DiffusionConfig(**conf))
 
 
-class Autocast:
+def plain(spacing, settings: Settings = None):
+    """The x0 SpacedDiffusion of the CLI checks at this spacing ([n] or 'ddim100')."""
+    return diffusion(dict(spacing=spacing), settings, False)
+
+
+def from_args(path: str) -> Callable[[Dict[str, Any]], Any]:
+    """contract.Upstream.from_args: the diffusion of the old args of the model at path, overridden."""
+
+    def make(overrides: Dict[str, Any]):
+        from utils.model_util import create_gaussian_diffusion
+
+        args = old_args(common.parse("generate_args", path, []))
+        vars(args).update(overrides)
+        return create_gaussian_diffusion(args)
+
+    return make
+
+
+def role_spg(role: str, make: Callable, enable_spg: Callable) -> Callable[[Any], Any]:
+    """on(case): this role's SPG diffusion: base the adapter on make(case, None), else the patch."""
+
+    def on(case):
+        if role == "base":
+            return enable_spg(make(case, None), *common.settings_of(case.settings))
+        return make(case, case.settings)
+
+    return on
+
+
+_AMP = []  # type: List[bool]
+
+
+@contextlib.contextmanager
+def _autocast(enabled: bool = True):
     """Recording stand-in of torch.cuda.amp.autocast (CPU has none): tracks the active context."""
-
-    stack = []  # type: List[bool]
-
-    def __init__(self, enabled: bool = True) -> None:
-        self.enabled = enabled
-
-    def __enter__(self):
-        Autocast.stack.append(bool(self.enabled))
-        return self
-
-    def __exit__(self, *exc):
-        Autocast.stack.pop()
-        return False
+    _AMP.append(bool(enabled))
+    try:
+        yield
+    finally:
+        _AMP.pop()
 
 
 def in_autocast() -> bool:
     """Whether a call now is inside an enabled (stand-in) autocast."""
-    return bool(Autocast.stack) and Autocast.stack[-1]
+    return bool(_AMP) and _AMP[-1]
 
 
 @contextlib.contextmanager
 def recording_amp(on: bool):
-    """Replace gaussian_diffusion's ``amp`` (torch.cuda.amp) by the recording stand-in inside the block."""
+    """gaussian_diffusion's ``amp`` (torch.cuda.amp) is the recording stand-in in the block (if on)."""
     from diffusion import gaussian_diffusion as gd
 
-    if not on:
-        yield
-        return
     old = gd.amp
-    gd.amp = argparse.Namespace(autocast=Autocast)
+    if on:
+        gd.amp = argparse.Namespace(autocast=_autocast)
     try:
         yield
     finally:
         gd.amp = old
 
 
-def grad_ratio_err(
-    model_and_kwargs, shape, diffusion_on, diffusion_off, scale
-) -> float:
+class Mock(common.LoggingMock):
+    """A LoggingMock logging (timesteps, grad, inside an enabled autocast, float32 input) per call."""
+
+    def record(self, x):
+        return (in_autocast(), x.dtype == torch.float32)
+
+
+def run_loop(d, x: Dict[str, Any], model, shape, kwargs, seed: int, **kw):
+    """d's loop of x['loop'] (ddpm, ddim), seeded, under the stand-in amp if x['fp16']: the sample."""
+    loop = d.p_sample_loop if x["loop"] == "ddpm" else d.ddim_sample_loop
+    torch.manual_seed(seed)
+    with recording_amp(x["fp16"]):
+        out = loop(model, shape, model_kwargs=kwargs, progress=False, **kw)
+    return out.detach().clone()
+
+
+def cfg64(model: Callable, key: str) -> Callable:
+    """CFG combined here (the reference's model): u + y[key] (per sample) (c - u), input dtype."""
+
+    def cfg(z, ts, y=None, **kw):
+        c, u = model(z, ts, y, **kw), model(z, ts, dict(y, uncond=True), **kw)
+        return u + y[key].to(z.dtype).view(-1, 1, 1, 1) * (c - u)
+
+    return cfg
+
+
+def grad_ratio_err(fresh, shape, on, off, scale) -> float:
     """One p_mean_variance at a mid step with grad: |d(w.pred_xstart)/dx (SPG) - (1+s) d(..)/dx (off)| / max.
 
-    model_and_kwargs() -> (a fresh model, its model_kwargs); shape [B, C, 1, T].
+    fresh() -> (a fresh model, its model_kwargs); shape [B, C, 1, T]; on, off: the diffusions.
     """
-    import torch
-
-    n = diffusion_off.num_timesteps
     g = torch.Generator()
     g.manual_seed(9)
-    x0 = torch.randn(shape, generator=g)
-    w = torch.randn(shape, generator=g)
-    t = torch.full((shape[0],), n // 2, dtype=torch.long)
+    x0, w = torch.randn(shape, generator=g), torch.randn(shape, generator=g)
+    t = torch.full((shape[0],), off.num_timesteps // 2, dtype=torch.long)
     grads = []
-    for d in (diffusion_on, diffusion_off):
-        model, kwargs = model_and_kwargs()
+    for d in (on, off):
+        model, kw = fresh()
         x = x0.clone().requires_grad_()
         torch.manual_seed(3)
         with torch.enable_grad():
-            out = d.p_mean_variance(
-                model, x, t, clip_denoised=False, model_kwargs=kwargs
-            )
+            out = d.p_mean_variance(model, x, t, clip_denoised=False, model_kwargs=kw)
             grads.append(torch.autograd.grad((w * out["pred_xstart"]).sum(), x)[0])
     want = (1 + scale) * grads[1]
     return float((grads[0] - want).abs().max() / want.abs().max())
 
 
+def step_err(d, shape, fresh, fp16: bool, want: Callable, also=None) -> float:
+    """Max weighted rel. error of d's pred_xstart [B,C,1,T] at 6 steps from random x_t.
+
+    fresh() -> (model, model_kwargs); want(i, t, x_t, model_kwargs) -> (float64 x0, weight),
+    drawn after the same seed as the loop's step (SPG's draw); also(k, i, t, x_t, kwargs,
+    pred_xstart, x0) sees each step. i: the step's index in the run, t = n - 1 - i.
+    """
+    n, err = d.num_timesteps, 0.0
+    for k, i in enumerate(sorted({0, 1, n // 3, n // 2, n - 2, n - 1})):
+        t, g = n - 1 - i, torch.Generator()
+        g.manual_seed(100 + k)
+        x = torch.randn(shape, generator=g)
+        model, kw = fresh()
+        ts = torch.full((shape[0],), t, dtype=torch.long)
+        torch.manual_seed(50 + k)
+        with torch.no_grad(), recording_amp(fp16):
+            out = d.p_mean_variance(model, x, ts, clip_denoised=False, model_kwargs=kw)
+        torch.manual_seed(50 + k)
+        x0, weight = want(i, t, x, kw)
+        err = max(err, common.rel_err(out["pred_xstart"], x0) * weight)
+        if also is not None:
+            also(k, i, t, x, kw, out["pred_xstart"], x0)
+    return err
+
+
+_SQRT_ABAR = []  # type: List[Any]
+
+
+def sqrt_abar():
+    """(sqrt(abar), sqrt(1 - abar)) float64 [1000] of the cosine schedule (the reference's betas)."""
+    if not _SQRT_ABAR:
+        abar = torch.from_numpy(ref.betas_for("cosine", STEPS)).neg().add(1).cumprod(0)
+        _SQRT_ABAR.append((abar.sqrt(), (1 - abar).sqrt()))
+    return _SQRT_ABAR[0]
+
+
+def reference(case, seed, model, encode, shape, kwargs, pred, on=True) -> torch.Tensor:
+    """spg_motion.verify.reference.sample (float64) of a case on the reference model, its method
+    on (SPG's: or off), seeded as the loops are (extra: 'spacing', 'loop', a compare case's
+    'spg_kernel'); kwargs: the model_kwargs, SPG's mask y['mask']; encode: ICG's text encoder.
+    """
+    c, mask = case.extra, kwargs["y"]["mask"]
+    steps = use_timesteps(c["spacing"])
+    betas, tmap = ref.respace(ref.betas_for("cosine", STEPS), steps)
+    kw = dict(spg=None)  # type: Dict[str, Any]
+    if case.method != "spg":
+        k = c.get("spg_kernel", 5)
+        kw = methods.reference_methods(case, STEPS, mask, k, encode=encode)
+    elif on:
+        s = case.settings
+        kw["spg"] = dict({k[4:]: s[k] for k in SPG_KEYS}, dim=-1, mask=mask)
+    kw.update(method=c["loop"], pred=pred, model_kwargs=kwargs)
+    torch.manual_seed(seed)
+    with torch.no_grad():  # original_num_steps: SG's shift in original steps (clipped)
+        return ref.sample(model, shape, betas, tmap, original_num_steps=STEPS, **kw)
+
+
+def row(check: str, errs: Sequence[float], tol=0.0, n=None, agg=max) -> Row:
+    """Row(check, n (default: one per error), agg of the errors (NaN if none), tol)."""
+    errs = [float(e) for e in errs]
+    err = agg(errs) if errs else float("nan")
+    return Row(check, len(errs) if n is None else n, err, tol)
+
+
+def reference_rows(cases, seed0: int, base, reference, floor, tol: float) -> List[Row]:
+    """The float32 floor rows (base's SPG off vs reference(case, seed, False), a row per
+    floor(case) -> (check, tolerance), or None: no reference) and the adapter's vs reference.
+    """
+    errs, adapter = {}, []  # type: Dict[Tuple[str, float], List[float]], List[float]
+    for i, c in enumerate(cases):
+        if floor(c):
+            got = base[c.name]
+            off, on = reference(c, seed0 + i, False), reference(c, seed0 + i)
+            errs.setdefault(floor(c), []).append(common.rel_err(got["off"][0], off))
+            adapter.append(common.rel_err(got["adapter"][0], on))
+    rows = [row(check, e, t) for (check, t), e in errs.items()]
+    return rows + [row("adapter on unpatched vs reference", adapter, tol)]
+
+
 def write_model_dirs(work: str, prefix: str, models: Dict[str, Dict[str, Any]]):
     """One folder WORK/PREFIXNAME with an args.json per {name: args}; {name: its model path} (never loaded)."""
-    import json
-    import os
-
     paths = {}
     for name, d in models.items():
         folder = os.path.join(work, prefix + name)
@@ -145,32 +265,12 @@ def write_model_dirs(work: str, prefix: str, models: Dict[str, Dict[str, Any]]):
     return paths
 
 
-METHOD_PREFIXES = ("spg_", "icg_", "sg_")
-
-
 def old_args(defaults: argparse.Namespace) -> argparse.Namespace:
     """An old run's args: the parser's defaults without any spg_/icg_/sg_ setting."""
-    keep = {
-        k: v for k, v in vars(defaults).items() if not k.startswith(METHOD_PREFIXES)
-    }
-    return argparse.Namespace(**keep)
-
-
-def schedule_err(create, parse, paths, mine, mean_type: Optional[str] = None) -> int:
-    """create_gaussian_diffusion's schedules (paths: {'full': 1000 steps, 'ddim': --use_ddim}) == the
-    checks' (mine(spacing)) == use_timesteps; mean_type: the model_mean_type name they must have.
-    """
-    err = 0
-    for key, spacing in (("full", [STEPS]), ("ddim", "ddim100")):
-        d = create(parse("generate_args", paths[key], []))
-        m = mine(spacing)
-        err += int(
-            list(d.timestep_map) != list(m.timestep_map)
-            or (d.alphas_cumprod != m.alphas_cumprod).any()
-            or list(m.timestep_map) != use_timesteps(spacing)
-            or (mean_type is not None and d.model_mean_type.name != mean_type)
-        )
-    return err
+    new = ("spg_", "icg_", "sg_")
+    return argparse.Namespace(
+        **{k: v for k, v in vars(defaults).items() if not k.startswith(new)}
+    )
 
 
 def config_err(make) -> int:
@@ -179,158 +279,33 @@ def config_err(make) -> int:
     from diffusion import gaussian_diffusion as gd
     from diffusion.respace import DiffusionConfig, SpacedDiffusion
 
-    from spg_motion.verify.upstream import common
-
-    err = common.value_error_err(
-        make,
-        [
-            ((0.1, 4, 0.0, 1.0), "spg_kernel"),
-            ((0.1, 5, 0.0, 1.5), "spg_stop"),
-            ((float("inf"), 5, 0.0, 1.0), "spg_scale"),
-            ((0.1, 5, 0.7, 0.2), "spg_start"),
-        ],
-    )
-    try:  # learned variances are not supported with SPG on (neither upstream learns them)
-        SpacedDiffusion(
-            [0, 1],
-            DiffusionConfig(
-                betas=gd.get_named_beta_schedule("cosine", 2),
-                model_var_type=gd.ModelVarType.LEARNED_RANGE,
-                spg_scale=0.1,
-            ),
-        )
-        err += 1
-    except ValueError as e:
-        err += int("spg_scale" not in str(e))
-    return err
+    # learned variances are not supported with SPG on (neither upstream learns them)
+    conf = dict(betas=gd.get_named_beta_schedule("cosine", 2), spg_scale=0.1)
+    conf.update(model_var_type=gd.ModelVarType.LEARNED_RANGE)
+    learned = lambda _: SpacedDiffusion([0, 1], DiffusionConfig(**conf))  # noqa: E731
+    err = common.value_error_err(make, BAD_CONFIG)
+    return err + common.value_error_err(learned, [(None, "spg_scale")])
 
 
-def reference_sample(case, seed, model, mock, shape, kwargs_of, pred, lengths, frames):
-    """spg_motion.verify.reference.sample (float64) of a compare case (methods.Case; its extra: the
-    harness case with 'spacing', 'loop', 'spg_kernel') on the reference model, seeded as the loops
-    are (kwargs_of() -> model_kwargs, called after the seed, as the loops call it)."""
-    import torch
-
-    from spg_motion.verify import reference as ref
-    from spg_motion.verify.mocks import make_mask
-    from spg_motion.verify.upstream import methods
-
-    c = case.extra
-    betas, tmap = ref.respace(
-        ref.betas_for("cosine", STEPS), use_timesteps(c["spacing"])
-    )
-    kw = methods.reference_methods(
-        case,
-        STEPS,
-        make_mask(lengths, frames),
-        c.get("spg_kernel", 5),
-        encode=mock.encode_text,
-    )
-    torch.manual_seed(seed)
-    with torch.no_grad():
-        return ref.sample(
-            model,
-            shape,
-            betas,
-            tmap,
-            method=c["loop"],
-            var="small",
-            pred=pred,
-            model_kwargs=kwargs_of(),
-            original_num_steps=STEPS,
-            **kw,
-        )
-
-
-_SQRT_ABAR = []  # type: List[Any]
-
-
-def sqrt_abar():
-    """(sqrt(abar), sqrt(1 - abar)) float64 [1000] of the cosine schedule (spg_motion.verify.reference's betas)."""
-    import torch
-
-    from spg_motion.verify import reference as ref
-
-    if not _SQRT_ABAR:
-        abar = torch.from_numpy(ref.betas_for("cosine", STEPS)).neg().add(1).cumprod(0)
-        _SQRT_ABAR.append((abar.sqrt(), (1 - abar).sqrt()))
-    return _SQRT_ABAR[0]
-
-
-def step_err(d, settings, spacing, shape, fresh, clean, eps, fp16, mask) -> float:
-    """Max rel. error of d's pred_xstart [B,C,1,T] at 6 steps vs reference.spg (eps: x sqrt(abar))."""
-    # settings: SPG's (scale, kernel, start, stop); fresh() -> (model, model_kwargs) for d;
-    # clean(x float64, original timesteps [B], model_kwargs) -> the model's float64 output (x0,
-    # or eps if eps); the same noise for SPG's draw in both. For an eps model the error is
-    # scaled by sqrt(abar_t), the float32 condition of x0 from eps.
-    import torch
-
-    from spg_motion.verify import reference as ref
-    from spg_motion.verify.upstream import common
-
-    scale, kernel, start, stop = settings
-    n, tmap = d.num_timesteps, use_timesteps(spacing)
-    sqrt_a, sqrt_1ma = sqrt_abar()
-    err = 0.0
-    for k, i in enumerate(sorted({0, 1, n // 3, n // 2, n - 2, n - 1})):
-        t = n - 1 - i
-        g = torch.Generator()
-        g.manual_seed(100 + k)
-        x = torch.randn(shape, generator=g)
-        model, kwargs = fresh()
-        torch.manual_seed(50 + k)
-        with torch.no_grad(), recording_amp(fp16):
-            ts = torch.full((shape[0],), t, dtype=torch.long)
-            out = d.p_mean_variance(
-                model, x, ts, clip_denoised=False, model_kwargs=kwargs
-            )
-        a, b = float(sqrt_a[tmap[t]]), float(sqrt_1ma[tmap[t]])
-        orig = torch.full((shape[0],), tmap[t], dtype=torch.long)
-
-        def x0(z):
-            out = clean(z, orig, kwargs)
-            return (z - b * out) / a if eps else out
-
-        torch.manual_seed(50 + k)
-        with torch.no_grad():
-            want = x0(x.double())
-            if ref.guided_step(i, n, start, stop):
-                want = ref.spg(x0, want, a * a, scale, kernel, -1, mask)
-        err = max(err, common.rel_err(out["pred_xstart"], want) * (a if eps else 1.0))
-    return err
-
-
-def row(
-    check: str,
-    errs: Sequence[float],
-    tol: float = 0.0,
-    n: Optional[int] = None,
-    agg: Callable[[List[float]], float] = max,
-) -> Row:
-    """Row(check, n (default: one per error), agg of the errors (NaN if none), tol)."""
-    errs = [float(e) for e in errs]
-    return Row(
-        check, len(errs) if n is None else n, agg(errs) if errs else float("nan"), tol
-    )
-
-
-def cli_rows(work, train, m, ddim, bad, names, name_parsers, plain, mean_type=None):
-    """The SPG CLI rows both share, on the model at m: schedules (schedule_err; ddim: a --use_ddim model), spg_name of
-    (flags, name) in name_parsers, bad (parser, flags, flag), absent args (train args in WORK/train, m's old args) off,
-    bad config values (config_err); plain(spacing, settings=None) -> the checks' x0 SpacedDiffusion.
+def cli_rows(work, train, m, ddim, bad, names, name_parsers, mean_type=None):
+    """The SPG CLI rows both share, on the model at m: create_gaussian_diffusion's schedules
+    (1000 steps; ddim: a --use_ddim model) == plain's == use_timesteps (mean_type: the
+    model_mean_type name), spg_name of (flags, name) in name_parsers, bad (parser, flags, flag),
+    absent args (train args in WORK/train, m's old args) off, bad config values (config_err).
     """
-    import os
-    import sys
-
     from utils import parser_util
     from utils.model_util import create_gaussian_diffusion
 
-    from spg_motion.verify.upstream import common
-
-    paths = dict(full=m, ddim=ddim)
-    sched = schedule_err(
-        create_gaussian_diffusion, common.parse, paths, plain, mean_type
-    )
+    sched = 0
+    for path, spacing in ((m, [STEPS]), (ddim, "ddim100")):
+        args = common.parse("generate_args", path, [])
+        d, mine = create_gaussian_diffusion(args), plain(spacing)
+        sched += int(
+            list(d.timestep_map) != list(mine.timestep_map)
+            or (d.alphas_cumprod != mine.alphas_cumprod).any()
+            or list(mine.timestep_map) != use_timesteps(spacing)
+            or (mean_type is not None and d.model_mean_type.name != mean_type)
+        )
     name_err = 0
     for flags, want in names:
         for parser in name_parsers:
@@ -340,116 +315,26 @@ def cli_rows(work, train, m, ddim, bad, names, name_parsers, plain, mean_type=No
             name_err += int(got != want)
     old = old_args(common.parse("generate_args", m, []))
     absent = common.absent_err(os.path.join(work, train), old)
-    config = config_err(lambda s: plain([50], s))
-    n_names = len(names) * len(name_parsers)
-    return [
-        Row(
-            "checks use create_gaussian_diffusion's schedules (1000 steps, ddim100)",
-            2,
-            sched,
-            0.0,
-        ),
-        Row("output/log names carry the SPG settings", n_names, name_err, 0.0),
-        Row(
-            "bad SPG flags: parser error naming the flag",
-            len(bad),
-            common.bad_flags_err(bad, m),
-            0.0,
-        ),
-        Row("absent SPG args (train args, old args.json): off", 2, absent, 0.0),
-        Row("bad spg_* config values: ValueError naming the field", 5, config, 0.0),
-    ]
+    check = "checks use create_gaussian_diffusion's schedules (1000 steps, ddim100)"
+    rows = [Row(check, 2, sched, 0.0)]
+    check, n = "output/log names carry the SPG settings", len(names) * len(name_parsers)
+    rows.append(Row(check, n, name_err, 0.0))
+    check = "bad SPG flags: parser error naming the flag"
+    rows.append(Row(check, len(bad), common.bad_flags_err(bad, m), 0.0))
+    rows.append(Row("absent SPG args (train args, old args.json): off", 2, absent, 0.0))
+    check = "bad spg_* config values: ValueError naming the field"
+    return rows + [Row(check, 5, config_err(lambda s: plain([50], s)), 0.0)]
 
 
-def compare_cli_rows(work, m, good, bad, plain) -> List[Row]:
-    """methods.cli_rows through the tree's parsers on the model at m: absent = train args and m's old args,
-    bad kwargs through plain([50], settings) (plain as for cli_rows)."""
-    import os
-
+def compare_cli_rows(work, m, good, bad) -> List[Row]:
+    """methods.cli_rows through the tree's parsers on the model at m: absent = train args and m's
+    old args, bad kwargs through plain([50], settings)."""
     from utils import parser_util
-    from utils.model_util import create_gaussian_diffusion
-
-    from spg_motion.verify.upstream import common, methods
+    from utils.model_util import create_gaussian_diffusion as create
 
     with common.argv(["train", "--save_dir", os.path.join(work, "train-compare")]):
         train = parser_util.train_args()
     old = old_args(common.parse("generate_args", m, []))
-    return methods.cli_rows(
-        good,
-        bad,
-        lambda parser, flags: common.parse(parser, m, flags),
-        create_gaussian_diffusion,
-        [train, old],
-        lambda kw: plain([50], dict(methods.OFF, **kw)),
-    )
-
-
-@contextlib.contextmanager
-def script(name: str, work: str, argv: Sequence[str], model: Callable[[Any], Any]):
-    """The tree's script module NAME run in work with argv (quiet), its model model(args), loading nothing."""
-    # create_model_and_diffusion(args, data) -> (model(args), create_gaussian_diffusion(args))
-    import importlib
-    import io
-    import os
-
-    from utils.model_util import create_gaussian_diffusion
-
-    from spg_motion.verify.upstream import common
-
-    module = importlib.import_module(name)
-    saved, cwd = (
-        module.create_model_and_diffusion,
-        module.load_saved_model,
-    ), os.getcwd()
-    module.create_model_and_diffusion = lambda args, data: (
-        model(args),
-        create_gaussian_diffusion(args),
-    )
-    module.load_saved_model = lambda model, model_path, use_avg=True: model
-    os.chdir(work)
-    try:
-        with common.argv([name] + list(argv)):
-            with contextlib.redirect_stdout(io.StringIO()):
-                yield module
-    finally:
-        os.chdir(cwd)
-        module.create_model_and_diffusion, module.load_saved_model = saved
-
-
-def flags_err(
-    cases: Sequence[Tuple[str, str, str, Tuple[Any, ...], str]],
-) -> List[bool]:
-    """Per (parser, model path, flags, SPG settings, mean type): the flags miss args or the diffusion."""
-    # args: (spg_scale, spg_kernel); create_gaussian_diffusion(args): settings, mean type, 1000 steps
-    import sys
-
-    from utils.model_util import create_gaussian_diffusion
-
-    from spg_motion.verify.upstream import common
-
-    bad = []
-    for parser, path, flags, want, mean in cases:
-        try:
-            args = common.parse(parser, path, flags)
-            d = create_gaussian_diffusion(args)
-            ok = common.settings_of(d) == want and d.num_timesteps == STEPS
-            ok = ok and (args.spg_scale, args.spg_kernel) == tuple(want[:2])
-            ok = ok and d.model_mean_type.name == mean
-        except BaseException as e:  # SystemExit too
-            sys.stderr.write("%s %s: %r\n" % (parser, flags, e))
-            ok = False
-        if not ok:
-            sys.stderr.write("flags %s %s did not give %s\n" % (parser, flags, want))
-        bad.append(not ok)
-    return bad
-
-
-def amp_mock(base):
-    """base (a logging mock class) logging (timesteps, grad, inside an enabled autocast, float32 input)."""
-    import torch
-
-    class AmpMock(base):
-        def record(self, x):
-            return (in_autocast(), x.dtype == torch.float32)
-
-    return AmpMock
+    parse = lambda parser, flags: common.parse(parser, m, flags)  # noqa: E731
+    kwargs = lambda kw: plain([50], dict(methods.OFF, **kw))  # noqa: E731
+    return methods.cli_rows(good, bad, parse, create, [train, old], kwargs)

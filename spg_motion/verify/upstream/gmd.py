@@ -12,11 +12,17 @@ Stand-ins for spacy, clip, einops, smplx (scipy, matplotlib, seaborn, PIL if mis
 """
 
 import argparse
+import contextlib
+import importlib
+import io
 import os
 from typing import Any, Dict, List
 
 import torch
 
+from spg_motion.adapters.gmd import enable_from_args, enable_spg
+from spg_motion.verify import reference as ref
+from spg_motion.verify.mocks import make_mask
 from spg_motion.verify.table import Row
 from spg_motion.verify.upstream import common, contract, gdconfig, methods, stubs
 from spg_motion.verify.upstream.gdconfig import row
@@ -40,13 +46,16 @@ FLAGS = ("ref", "cond", "clip", "fp16", "half")
 
 
 def _case(name: str, method: str, settings, spec: str):
-    """A case of spec 'KIND SPACING FLAGS' (motion x0, traj/twohead eps; n: ddpm, ddim100)."""
+    """A case of spec 'KIND SPACING FLAGS' (motion x0, traj/twohead eps; n: ddpm, ddim100;
+    shape [B, C, 1, T])."""
     kind, spacing, *flags = spec.split()
     x = dict(kind=kind, text=method != "spg", **{k: k in flags for k in FLAGS})
-    ddim = spacing == "ddim100"
-    x.update(spacing=spacing if ddim else [int(spacing)])
-    x.update(loop="ddim" if ddim else "ddpm")
+    x["loop"] = "ddim" if spacing == "ddim100" else "ddpm"
+    x["spacing"] = spacing if x["loop"] == "ddim" else [int(spacing)]
     x.update(("spg_kernel", int(f[1:])) for f in flags if f[0] == "k")
+    # eps: trajectory and two-head; group: of the reference rows, kind and loop
+    x.update(eps=kind != "motion", shape=(B, CHANNELS[kind], 1, T))
+    x["group"] = "%s %s" % ("traj" if x["eps"] else "motion", gdconfig.LOOPS[x["loop"]])
     kw = dict(cfg="cfg" in flags, grad=True, extra=x)
     if method == "spg":
         return contract.spg(name, *settings, **kw)
@@ -88,14 +97,10 @@ def make(tree: str, work: str, role: str) -> contract.Upstream:
     # (matplotlib, seaborn, PIL: imported by sample/generate.py, eval_humanml_condition.py)
     optional = stubs.missing("scipy", "matplotlib", "mpl_toolkits", "seaborn", "PIL")
     stubs.install("spacy", "clip", "einops", "smplx", *optional)
-    from diffusion import gaussian_diffusion
-    from utils.model_util import create_gaussian_diffusion
-
-    from spg_motion.adapters.gmd import enable_spg
-
     paths = gdconfig.write_model_dirs(work, "gmd-model-", MODELS)
     paths.update(gdconfig.write_model_dirs(work, "", ENTRY_MODELS))
     m, autocast = paths["motion"], []  # compare: per fp16 run, calls outside autocast
+    on = gdconfig.role_spg(role, _diffusion, enable_spg)
 
     def sample(d, case, seed):
         out, log = _sample(d, case, seed)
@@ -103,69 +108,45 @@ def make(tree: str, work: str, role: str) -> contract.Upstream:
             autocast.append(sum(int(not a) for _, _, a, _ in log))
         return out, log
 
-    def from_args(overrides: Dict[str, Any]):
-        args = vars(gdconfig.old_args(common.parse(G, paths["ddim"], [])))
-        return create_gaussian_diffusion(argparse.Namespace(**dict(args, **overrides)))
-
     def compare_cli():
-        rows = gdconfig.compare_cli_rows(work, m, COMPARE_GOOD, COMPARE_BAD, _plain)
+        rows = gdconfig.compare_cli_rows(work, m, COMPARE_GOOD, COMPARE_BAD)
         rows.append(row(CHECKS["compare amp"], autocast, agg=sum))
         return rows + methods.reproduce_rows("gmd", lambda p, f: common.parse(p, m, f))
 
-    core = lambda: __import__("spg_core")  # noqa: E731
     return contract.Upstream(
         name="gmd",
         cases=CASES,
         compare=COMPARE,
         diffusion=_diffusion,
-        adapter=lambda d, case: enable_spg(d, *common.settings_of(case.settings)),
         sample=sample,
         reference=_reference,
-        float64=common.float64_sampling,
-        calls_per_step=lambda case: 2 if case.cfg else 1,
-        steps=lambda d: (d.timestep_map[::-1], d.original_num_steps),
         groups=_groups,
         compare_tol=LOOP_TOL,
-        vendored=lambda: common.vendored_row(tree, core(), gaussian_diffusion),
-        from_args=from_args,
+        from_args=gdconfig.from_args(paths["ddim"]),
         cli=lambda: _cli_rows(work, paths),
         compare_cli=compare_cli,
-        extra=lambda role, saved: _extra(role, saved, work, paths),
+        extra=lambda role, saved: _extra(role, saved, on, work, paths),
         seed=lambda i: 2000 + i,
+        **contract.guided(tree, enable_spg),
     )
 
 
 child = contract.child(make)
 
 
-def _kind(case) -> str:
-    """'motion' (x0) or 'traj' (eps: trajectory and two-head)."""
-    return "motion" if case.extra["kind"] == "motion" else "traj"
-
-
-def _key(case) -> str:
-    """The reference rows' group: kind and loop ('motion p_sample_loop', ...)."""
-    return "%s %s" % (_kind(case), gdconfig.LOOPS[case.extra["loop"]])
-
-
 def _groups(case):
     """Rows per kind and loop (the float32 row names its cases); None: no reference."""
+    key = case.extra["group"]
     if not case.extra["ref"]:
         return None
-    names = [c.name for c in CASES if c.extra["ref"] and _key(c) == _key(case)]
-    return _key(case), "%s (%s)" % (_key(case), ", ".join(names)), LOOP_TOL
+    names = [c.name for c in CASES if c.extra["ref"] and c.extra["group"] == key]
+    return key, "%s (%s)" % (key, ", ".join(names)), LOOP_TOL
 
 
 def _diffusion(case, settings):
     """GMD's SpacedDiffusion as create_gaussian_diffusion builds it (eps: trajectory models)."""
-    eps = case.extra["kind"] != "motion"
+    eps = case.extra["eps"]
     return gdconfig.diffusion(case.extra, settings, eps, traj_only=eps)
-
-
-def _plain(spacing, settings=None):
-    """The motion model's diffusion on spacing ([n] or 'ddim100'), for the CLI rows."""
-    spec = "motion %s" % (spacing if spacing == "ddim100" else spacing[0])
-    return _diffusion(_case("", "spg", OFF, spec), settings)
 
 
 class _Wrap(torch.nn.Module):
@@ -174,10 +155,9 @@ class _Wrap(torch.nn.Module):
     def __init__(self, inner, out) -> None:
         super().__init__()
         self.inner, self.out = inner, out
-        for name in "cond_mask_prob rot2xyz translation njoints nfeats".split():
+        names = "cond_mask_prob rot2xyz translation njoints nfeats data_rep cond_mode"
+        for name in (names + " encode_text").split():
             setattr(self, name, getattr(inner, name))
-        self.data_rep = inner.data_rep
-        self.cond_mode, self.encode_text = inner.cond_mode, inner.encode_text
 
     def forward(self, x, timesteps, y=None):
         return self.out(x, timesteps, self.inner(x, timesteps, y))
@@ -189,23 +169,15 @@ def _eps_from_x0(x, timesteps, x0):
     return (x - a.view(-1, 1, 1, 1) * x0) / b.view(-1, 1, 1, 1)
 
 
-_LoggingMock = gdconfig.amp_mock(common.LoggingMock)  # (ts, grad, autocast, float32)
-
-
 def _model(case, reference: bool = False):
     """(model, its mock): x0 mock, eps, two heads, fp16 output, CFG (reference: float64 CFG)."""
     x, seed = case.extra, MOCK_SEED[case.extra["kind"]]
-    mock = _LoggingMock(CHANNELS[x["kind"]], pred="x0", layout="bcft", seed=seed)
+    mock = gdconfig.Mock(CHANNELS[x["kind"]], pred="x0", layout="bcft", seed=seed)
     mock.cond_mode = "text" if x["text"] else mock.cond_mode
     mock.eval()
     model = mock if x["kind"] == "motion" else _Wrap(mock, _eps_from_x0)
     if reference and case.cfg:
-
-        def cfg(z, ts, y=None):
-            c, u = model(z, ts, y), model(z, ts, dict(y, uncond=True))
-            return u + y["scale"].to(z.dtype).view(-1, 1, 1, 1) * (c - u)
-
-        return cfg, mock
+        return gdconfig.cfg64(model, "scale"), mock
     if x["kind"] == "twohead" and not reference:  # p_mean_variance keeps the first
         model = _Wrap(model, lambda z, ts, out: (out, 0.5 * out))
     if x["half"]:  # an fp16 network under autocast (the sample stays float32)
@@ -219,8 +191,6 @@ def _model(case, reference: bool = False):
 
 def _kwargs(case) -> Dict[str, Any]:
     """GMD's model_kwargs: y with mask [B,1,1,T], lengths, action [B] or text, (CFG) scale [B]."""
-    from spg_motion.verify.mocks import make_mask
-
     y = {"mask": make_mask(LENGTHS, T), "lengths": torch.tensor(LENGTHS)}
     if case.extra["text"]:  # GMD's models are text-conditioned (the compare cases)
         y["text"] = list(TEXTS)
@@ -231,22 +201,18 @@ def _kwargs(case) -> Dict[str, Any]:
     return {"y": y}
 
 
-def _shape(case):
-    return (B, CHANNELS[case.extra["kind"]], 1, T)
-
-
-class _CondFn:
+def _cond_fn(case):
     """GMD-style cond_fn (key-location guidance): -grad_x of a masked loss on pred_xstart."""
+    g = torch.Generator()
+    g.manual_seed(5)
+    target = torch.randn(case.extra["shape"], generator=g) * 0.5
 
-    def __init__(self, case) -> None:
-        g = torch.Generator()
-        g.manual_seed(5)
-        self.target, self.scale = torch.randn(_shape(case), generator=g) * 0.5, 0.05
-
-    def __call__(self, x, t, p_mean_var, y=None, **kwargs):
+    def cond_fn(x, t, p_mean_var, y=None, **kwargs):
         with torch.enable_grad():
-            loss = ((p_mean_var["pred_xstart"] - self.target) ** 2 * y["mask"]).sum()
-            return -self.scale * torch.autograd.grad(loss, x)[0]
+            loss = ((p_mean_var["pred_xstart"] - target) ** 2 * y["mask"]).sum()
+            return -0.05 * torch.autograd.grad(loss, x)[0]
+
+    return cond_fn
 
 
 def _sample(d, case, seed: int, model=None):
@@ -254,13 +220,9 @@ def _sample(d, case, seed: int, model=None):
     mock, x = None, case.extra
     if model is None:
         model, mock = _model(case)
-    loop = d.p_sample_loop if x["loop"] == "ddpm" else d.ddim_sample_loop
-    cond_fn = _CondFn(case) if x["cond"] else None
-    kw = dict(clip_denoised=x["clip"], progress=False, cond_fn=cond_fn)
-    torch.manual_seed(seed)
-    with gdconfig.recording_amp(x["fp16"]):
-        out = loop(model, _shape(case), model_kwargs=_kwargs(case), **kw)
-    return out.detach().clone(), None if mock is None else mock.log
+    kw = dict(clip_denoised=x["clip"], cond_fn=_cond_fn(case) if x["cond"] else None)
+    out = gdconfig.run_loop(d, x, model, x["shape"], _kwargs(case), seed, **kw)
+    return out, None if mock is None else mock.log
 
 
 _REF = {}  # type: Dict[Any, torch.Tensor]
@@ -268,28 +230,12 @@ _REF = {}  # type: Dict[Any, torch.Tensor]
 
 def _reference(case, seed: int, on: bool = True) -> torch.Tensor:
     """reference.sample [B,C,1,T] of the case, its method on (or off), float64; cached."""
-    from spg_motion.verify import reference as ref
-    from spg_motion.verify.mocks import make_mask
-
     key = (case.name, repr(sorted(case.settings.items())), seed, on)
     if key not in _REF:
-        x, mask, s = case.extra, make_mask(LENGTHS, T), case.settings
-        kept = gdconfig.use_timesteps(x["spacing"])
-        betas, tmap = ref.respace(ref.betas_for("cosine", STEPS), kept)
         model, mock = _model(case, reference=True)
-        k, enc = x.get("spg_kernel", 5), mock.encode_text
-        kw = dict(spg=None)
-        if case.method != "spg":
-            kw = methods.reference_methods(case, STEPS, mask, k, encode=enc)
-        elif on:
-            spg = dict(scale=s["spg_scale"], kernel=s["spg_kernel"], dim=-1, mask=mask)
-            kw = dict(spg=dict(spg, start=s["spg_start"], stop=s["spg_stop"]))
-        pred = "x0" if x["kind"] == "motion" else "eps"
-        kw.update(method=x["loop"], var="small", pred=pred, model_kwargs=_kwargs(case))
-        kw.update(original_num_steps=STEPS)  # SG's shift, in original steps (clipped)
-        torch.manual_seed(seed)
-        with torch.no_grad():
-            _REF[key] = ref.sample(model, _shape(case), betas, tmap, **kw)
+        pred = "eps" if case.extra["eps"] else "x0"
+        args = mock.encode_text, case.extra["shape"], _kwargs(case), pred, on
+        _REF[key] = gdconfig.reference(case, seed, model, *args)
     return _REF[key]
 
 
@@ -301,39 +247,50 @@ CHECKS = {
     "grad": "SPG on: weak term detached, d pred_xstart/dx = (1+s) x unguided (x0, eps; patch, adapter)",
     "amp": "SPG on, conf.fp16: every call (main, weak) inside autocast(enabled) (patch, adapter)",
     "half": "SPG on, fp16 x0 output: weak call input in the sample's dtype (patch, adapter)",
-    "adapter": "adapter on unpatched vs reference",
     "compare amp": "compare: weak call inside the model call's autocast (fp16)",
     "good": "flags parse (generate_args/eval_args) and --spg_* reach the --model_path model's diffusion (motion x0; traj eps, not with --spg_traj_*)",
 }
-STEP_KINDS = {"motion": "x0 motion", "traj": "eps traj/two-head, x sqrt(abar)"}
+STEP_KINDS = {False: "x0 motion", True: "eps traj/two-head, x sqrt(abar)"}  # by eps
 
 
-def _extra(role: str, saved: Dict[str, Any], work: str, paths: Dict[str, str]):
+def _step_err(case, d, fresh) -> float:
+    """d's pred_xstart at 6 steps vs reference.spg of the float64 model (eps: x sqrt(abar))."""
+    scale, kernel, start, stop = common.settings_of(case.settings)
+    m64, eps = _model(case, reference=True)[0], case.extra["eps"]
+    tmap, n = gdconfig.use_timesteps(case.extra["spacing"]), d.num_timesteps
+    sqrt_a, sqrt_1ma = gdconfig.sqrt_abar()
+    mask = make_mask(LENGTHS, T)
+
+    def want(i, t, x, kwargs):  # the same noise for SPG's draw in both
+        a, b = float(sqrt_a[tmap[t]]), float(sqrt_1ma[tmap[t]])
+        orig = torch.full((B,), tmap[t], dtype=torch.long)
+
+        def x0(z):
+            out = m64(z, orig, kwargs["y"])
+            return (z - b * out) / a if eps else out
+
+        with torch.no_grad():
+            x0_t = x0(x.double())
+            if ref.guided_step(i, n, start, stop):
+                x0_t = ref.spg(x0, x0_t, a * a, scale, kernel, -1, mask)
+        # for an eps model the error is scaled by sqrt(abar_t), x0's float32 condition
+        return x0_t, a if eps else 1.0
+
+    return gdconfig.step_err(d, case.extra["shape"], fresh, case.extra["fp16"], want)
+
+
+def _extra(role: str, saved: Dict[str, Any], on, work: str, paths: Dict[str, str]):
     """Base: the adapter's step, gradient errors, fp16 flags, entry runs; patched: rows."""
-    from spg_motion.adapters.gmd import enable_spg
-    from spg_motion.verify.mocks import make_mask
-
-    def on(c):
-        if role == "base":
-            return enable_spg(_diffusion(c, None), *common.settings_of(c.settings))
-        return _diffusion(c, c.settings)
-
     got = dict(step={}, grad={}, flags={})  # type: Dict[str, Dict[str, Any]]
     for i, c in enumerate(CASES):
         fresh = lambda: (_model(c)[0], _kwargs(c))  # noqa: E731
-        s, x, shape = common.settings_of(c.settings), c.extra, _shape(c)
-        if not x["half"]:  # (fp16 rounding of the output is no float32 step error)
-            m64 = _model(c, reference=True)[0]
-            clean = lambda z, ts, kw: m64(z, ts, kw["y"])  # noqa: E731
-            args = (x["spacing"], shape, fresh, clean, _kind(c) == "traj", x["fp16"])
-            mask = make_mask(LENGTHS, T)
-            got["step"][c.name] = gdconfig.step_err(on(c), s, *args, mask)
+        # (fp16 rounding of the output is no float32 step error)
+        if not c.extra["half"]:
+            got["step"][c.name] = _step_err(c, on(c), fresh)
         if c.name in GRAD_CASES:
-            err = gdconfig.grad_ratio_err(
-                fresh, shape, on(c), _diffusion(c, None), s[0]
-            )
-            got["grad"][c.name] = err
-        if x["fp16"] or x["half"]:
+            args = c.extra["shape"], on(c), _diffusion(c, None), c.settings["spg_scale"]
+            got["grad"][c.name] = gdconfig.grad_ratio_err(fresh, *args)
+        if c.extra["fp16"] or c.extra["half"]:
             got["flags"][c.name] = [e[2:] for e in _sample(on(c), c, 2000 + i)[1]]
     if role == "base":
         saved.update(got, entry=_entry_runs(work, paths))
@@ -342,27 +299,21 @@ def _extra(role: str, saved: Dict[str, Any], work: str, paths: Dict[str, str]):
 
 
 def _rows(base: Dict[str, Any], got: Dict[str, Dict[str, Any]]) -> List[Row]:
-    """One-step, float32 floor, weak-term gradient, fp16 and adapter-vs-reference rows."""
+    """One-step, weak-term gradient, fp16, float32 floor and adapter-vs-reference rows."""
     rows = []
-    for kind, what in STEP_KINDS.items():
-        names = [c.name for c in CASES if _kind(c) == kind and not c.extra["half"]]
+    for eps, what in STEP_KINDS.items():
+        names = [c.name for c in CASES if c.extra["eps"] == eps and not c.extra["half"]]
         errs = [max(got["step"][n], base["step"][n]) for n in names]
         rows.append(row(CHECKS["step"] % what, errs, STEP_TOL, n=12 * len(names)))
-    floor, adapter = {}, []  # type: Dict[str, List[float]], List[float]
-    for i, c in enumerate(CASES):
-        if c.extra["ref"]:
-            off, on = _reference(c, 2000 + i, False), _reference(c, 2000 + i)
-            err = common.rel_err(base[c.name]["off"][0], off)
-            floor.setdefault(_key(c), []).append(err)
-            adapter.append(common.rel_err(base[c.name]["adapter"][0], on))
-    rows += [row(CHECKS["floor"] % k, floor[k], LOOP_TOL) for k in sorted(floor)]
     grad = [r["grad"][n] for r in (got, base) for n in GRAD_CASES]
     logs = [(c, r["flags"].get(c.name, [])) for c in CASES for r in (got, base)]
     amp = [not a for c, log in logs if c.extra["fp16"] for a, _ in log]
     f32 = [not f for c, log in logs if c.extra["half"] for _, f in log]
     rows += [row(CHECKS["grad"], grad, GRAD_TOL), row(CHECKS["amp"], amp, agg=sum)]
     rows.append(row(CHECKS["half"], f32, agg=sum))
-    return rows + [row(CHECKS["adapter"], adapter, LOOP_TOL)]
+    floor = lambda c: c.extra["ref"] and (CHECKS["floor"] % c.extra["group"], LOOP_TOL)
+    refs = gdconfig.reference_rows(CASES, 2000, base, _reference, floor, LOOP_TOL)
+    return rows + refs
 
 
 # ---------------------------------------------------------------- CLI
@@ -391,15 +342,12 @@ GOOD = [
     (E, "traj", "--spg_traj_scale 0.2", OFF),
 ]
 # spg_name (the output and log names of generate and both evals) of eval_args with flags
-NAMES = [
-    ("", ""),
-    ("--spg_preset gmd", "_spg0.1_k7"),
-    (
-        TWO + " --gen_two_stages --spg_stop 0.5",
-        "_spg0.1_k7" + "_spgtraj0.2_k3_from0.0_to0.5",
-    ),
-    ("--spg_traj_scale 0.2", ""),  # one-stage: the trajectory setting is unused
-]
+TWO_NAME = "_spg0.1_k7" + "_spgtraj0.2_k3_from0.0_to0.5"
+NAMES = [("", ""), ("--spg_preset gmd", "_spg0.1_k7")]
+NAMES.append((TWO + " --gen_two_stages --spg_stop 0.5", TWO_NAME))
+NAMES.append(
+    ("--spg_traj_scale 0.2", "")
+)  # one-stage: the trajectory setting is unused
 BAD = [
     (G, "--spg_kernel 4", "--spg_kernel"),
     (G, "--spg_stop -0.5", "--spg_stop"),
@@ -428,11 +376,22 @@ COMPARE_BAD = [
 
 def _cli_rows(work: str, paths: Dict[str, str]) -> List[Row]:
     """Flags through GMD's parser_util into create_gaussian_diffusion; gdconfig.cli_rows."""
+    from utils.model_util import create_gaussian_diffusion
+
+    def ok(
+        args, want
+    ) -> bool:  # args: scale, kernel; the diffusion: settings, mean, steps
+        d, (settings, mean) = create_gaussian_diffusion(args), want
+        good = common.settings_of(d) == settings and d.num_timesteps == STEPS
+        good = good and (args.spg_scale, args.spg_kernel) == tuple(settings[:2])
+        return good and d.model_mean_type.name == mean
+
     mean = dict(motion="START_X", traj="EPSILON")
-    good = gdconfig.flags_err([(p, paths[k], f, w, mean[k]) for p, k, f, w in GOOD])
+    good = [(p, (k, f), (w, mean[k])) for p, k, f, w in GOOD]  # flags: (model, flags)
+    parse = lambda p, flags: common.parse(p, paths[flags[0]], flags[1])  # noqa: E731
+    rows = [Row(CHECKS["good"], len(good), common.flags_err(good, parse, ok), 0.0)]
     m, ddim = paths["motion"], paths["ddim"]
-    rows = gdconfig.cli_rows(work, "gmd-train", m, ddim, BAD, NAMES, (E,), _plain)
-    return [row(CHECKS["good"], good, agg=sum)] + rows
+    return rows + gdconfig.cli_rows(work, "gmd-train", m, ddim, BAD, NAMES, (E,))
 
 
 # ---------------------------------------------------------------- entry points
@@ -449,13 +408,15 @@ ENTRY_MODELS = {
 # --model_path per mode: direct = sample/generate.py on the eps trajectory model (traj_only in
 # its args.json); two stages = on the motion model, load_traj_model adds the other.
 ENTRY_PATH = {"direct": TRAJ_DIR, "two": "gmd-entry-motion"}
+SCRIPTS = dict(direct=[("sample.generate", G)])
+SCRIPTS.update(two=SCRIPTS["direct"] + [("eval.eval_humanml_condition", E)])
 # The SPG args of the patched parser without SPG flags.
 SPG_ARGS = dict(spg_preset=None, spg_scale=0.0, spg_kernel=5, spg_traj_scale=0.0)
 SPG_ARGS.update(spg_traj_kernel=5, spg_start=0.0, spg_stop=1.0)
 ALONE = "--spg_traj_scale 0.2 --spg_traj_kernel 3"
-A_TRAJ, A_GMD = dict(spg_traj_scale=0.2, spg_traj_kernel=3), dict(
-    spg_scale=0.1, spg_kernel=7
-)
+A_TRAJ = dict(spg_traj_scale=0.2, spg_traj_kernel=3)
+A_GMD = dict(spg_scale=0.1, spg_kernel=7)
+A_BOTH = dict(A_GMD, spg_preset="gmd", spg_start=0.1, **A_TRAJ)
 BOTH = "--spg_preset gmd --spg_start 0.1 --gen_two_stages " + ALONE
 # mode: [(scenario, flags, what the patched parser makes of them beyond SPG_ARGS)]. The base
 # role hands the same values to the adapter (enable_from_args) on the unpatched parser's args.
@@ -467,11 +428,7 @@ MODES = dict(
     two=[
         ("--spg_scale 0.1 alone", "--spg_scale 0.1 --spg_kernel 7", A_GMD),
         ("--spg_traj_scale 0.2 alone", ALONE, A_TRAJ),
-        (
-            "both, interval",
-            BOTH,
-            dict(A_GMD, spg_preset="gmd", spg_start=0.1, **A_TRAJ),
-        ),
+        ("both, interval", BOTH, A_BOTH),
     ],
 )
 # The diffusions of a run, each with its own seed: 'direct' (the --model_path trajectory
@@ -499,29 +456,39 @@ def _stage(stage: str, extra: Dict[str, Any]):
 
 
 def _script(script: str, parser: str, work: str, path: str, flags: str, mode: str):
-    """(args, {stage: (diffusion, model or None: the case's)}) of GMD's script, run as is."""
+    """(args, {stage: (diffusion, model or None: the case's)}) of GMD's script, run as is in
+    work (quiet): its create_model_and_diffusion makes a mock, load_saved_model loads nothing.
+    """
+    from unittest import mock
+
     from utils.model_util import create_gaussian_diffusion
 
-    def mock(args):  # the script wraps it in CFG
+    def create(args, data):  # the mock; the script wraps it in CFG
         spec = ("traj" if args.traj_only else "motion") + " ddim100"
-        return _model(_case("", "spg", OFF, spec))[0]
+        return _model(_case("", "spg", OFF, spec))[0], create_gaussian_diffusion(args)
 
-    argv = ["--model_path", path] + flags.split()
-    with gdconfig.script(script, work, argv, mock) as module:
-        args = getattr(module, parser)()
-        d = create_gaussian_diffusion(args)  # as main() gets it
-        if mode == "direct":
-            return args, {"direct": (d, None)}
-        if script == "eval.eval_humanml_condition":
-            module.args = args  # its load_traj_model reads the script's global args
-        traj_model, traj_d = module.load_traj_model(None)
-        return args, {"motion": (d, None), "traj": (traj_d, traj_model)}
+    module, cwd = importlib.import_module(script), os.getcwd()
+    load = lambda model, *args, **kwargs: model  # noqa: E731 (loads nothing)
+    fake = dict(create_model_and_diffusion=create, load_saved_model=load)
+    argv = [script, "--model_path", path] + flags.split()
+    quiet = contextlib.redirect_stdout(io.StringIO())
+    os.chdir(work)
+    try:
+        with mock.patch.multiple(module, **fake), common.argv(argv), quiet:
+            args = getattr(module, parser)()
+            d = create_gaussian_diffusion(args)  # as main() gets it
+            if mode == "direct":
+                return args, {"direct": (d, None)}
+            if script == "eval.eval_humanml_condition":
+                module.args = args  # its load_traj_model reads the script's global args
+            traj_model, traj_d = module.load_traj_model(None)
+            return args, {"motion": (d, None), "traj": (traj_d, traj_model)}
+    finally:
+        os.chdir(cwd)
 
 
 def _entry_runs(work: str, paths: Dict[str, str]) -> Dict[Any, Any]:
     """Unpatched sample/generate.py: SPG off, and the adapter from the scenarios' args, per stage."""
-    from spg_motion.adapters.gmd import enable_from_args
-
     saved = {}  # type: Dict[Any, Any]
     for mode, scenarios in MODES.items():
         for name, _, extra in [(None, "", {})] + scenarios:
@@ -543,8 +510,7 @@ def _entry_rows(work: str, paths: Dict[str, str], base: Dict[Any, Any]) -> List[
     err = {}  # type: Dict[str, List[float]]
     for mode, scenarios in MODES.items():
         add = lambda k, *e: err.setdefault(mode + " " + k, []).extend(e)  # noqa: E731
-        scripts = [("sample.generate", G), ("eval.eval_humanml_condition", E)]
-        runs = [(s, p) for s in scenarios for p in scripts[: 1 + (mode == "two")]]
+        runs = [(s, p) for s in scenarios for p in SCRIPTS[mode]]
         for (name, flags, extra), (script, parser) in runs:
             path = paths[ENTRY_PATH[mode]]
             args, stages = _script(script, parser, work, path, flags, mode)
@@ -566,8 +532,8 @@ def _entry_rows(work: str, paths: Dict[str, str], base: Dict[Any, Any]) -> List[
                 if want[0] == 0:  # not guided: exactly SPG off
                     add("off", *[common.bit_diff(o, off) for o in outs])
                     continue
-                ref = _reference(case, ENTRY_SEED[stage])
-                add("ref", *[common.rel_err(o, ref) for o in outs])
+                ref64 = _reference(case, ENTRY_SEED[stage])
+                add("ref", *[common.rel_err(o, ref64) for o in outs])
                 # guided: farther from SPG off than the loop tolerance
                 add("flat", *[common.rel_err(o, off) <= LOOP_TOL for o in outs])
     rows = []

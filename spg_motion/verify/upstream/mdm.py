@@ -92,8 +92,6 @@ def make(tree: str, work: str, role: str) -> contract.Upstream:
     """MDM at tree for the shared rows (stubs installed, an args.json of a 50-step model in work)."""
     common.setup()
     stubs.install("clip", "smplx", "joblib", *stubs.missing("scipy"))
-    from diffusion import gaussian_diffusion
-
     from spg_motion.adapters.guided_diffusion import enable_spg
 
     model_path = common.write_args_json(
@@ -104,35 +102,19 @@ def make(tree: str, work: str, role: str) -> contract.Upstream:
         sigma_small=True,
     )
 
-    def from_args(overrides: Dict[str, Any]):
-        from utils.model_util import create_gaussian_diffusion
-
-        args = common.old_args(model_path)
-        vars(args).update(overrides)
-        return create_gaussian_diffusion(args)
-
     return contract.Upstream(
         name="mdm",
         cases=CASES,
         compare=COMPARE,
         diffusion=lambda case, s: _diffusion(case, s, model_path),
-        adapter=lambda d, case: enable_spg(d, *common.settings_of(case.settings)),
         sample=_sample,
         reference=_reference,
-        float64=common.float64_sampling,
-        calls_per_step=lambda case: 2 if case.cfg else 1,
-        steps=lambda d: (d.timestep_map[::-1], d.original_num_steps),
         groups=_groups,
         compare_tol=LOOP_TOL_AMPLIFIED,
-        vendored=lambda: common.vendored_row(
-            tree, __import__("spg_core"), gaussian_diffusion
-        ),
-        from_args=from_args,
         cli=lambda: _cli_rows(work, model_path),
         compare_cli=lambda: _compare_cli(work, model_path)
-        + methods.reproduce_rows(
-            "mdm", lambda parser, flags: common.parse(parser, model_path, flags)
-        ),
+        + methods.reproduce_rows("mdm", lambda p, f: common.parse(p, model_path, f)),
+        **contract.guided(tree, enable_spg, old=lambda: common.old_args(model_path)),
     )
 
 
@@ -302,9 +284,6 @@ def _cli_rows(work: str, model_path: str) -> List[Row]:
 
 def _compare_cli(work: str, model_path: str) -> List[Row]:
     """ICG / SG / SAG's-noise flags through MDM's parsers (generate, evaluation, edit, unconstrained A2M)."""
-    from utils import parser_util
-    from utils.model_util import create_gaussian_diffusion
-
     unconstrained = common.write_args_json(
         os.path.join(work, "model-unconstrained"),
         "model000000000.pt",
@@ -343,16 +322,7 @@ def _compare_cli(work: str, model_path: str) -> List[Row]:
             return common.parse("evaluation_parser", unconstrained, flags)
         return common.parse(parser, model_path, flags)
 
-    with common.argv(["train", "--save_dir", os.path.join(work, "train-compare")]):
-        train = parser_util.train_args()
-    rows = methods.cli_rows(
-        good,
-        bad,
-        parse,
-        create_gaussian_diffusion,
-        [train, common.old_args(model_path)],
-        lambda kw: common.spaced_x0(STEPS, [STEPS], **kw),
-    )
+    rows = common.compare_cli_rows(work, model_path, good, bad, parse_flags=parse)
     # The unconstrained table's flags (eval/a2m/gru_eval.py) reach args, off by default.
     unc = [
         ("--unconstrained_repetitions 20 --precision_recall", (20, True)),

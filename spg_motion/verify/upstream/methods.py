@@ -1,10 +1,9 @@
 """The comparison methods' rows, one shape for every upstream: ICG, SG and SAG's noise in the upstream's own loop.
 
 Role ``compare`` of an upstream child runs in a tree with the SPG patch and the comparison patch
-(``spg_motion/patches/compare/NAME.patch``) and returns ``rows(up)``. ``up`` is an ``Upstream``:
-what differs between upstreams (how to build the diffusion with a method's settings, one sampling
-loop with a logging mock, the float64 reference of that loop, the CLI cases); everything else is
-here, once:
+(``spg_motion/patches/compare/NAME.patch``) and returns ``rows(up, ...)`` of the upstream's
+``contract.Upstream`` (its diffusion with a method's settings, its loop with a logging mock, its
+float64 reference, its comparison cases and CLI); everything else is here, once:
 
 - the tree imports its ``spg_compare.py``, a byte-identical copy of ``spg_motion/compare.py``;
 - with every method off, the tree's loops give the unpatched tree's bits (saved by role ``base``)
@@ -21,13 +20,12 @@ here, once:
 import os
 from typing import Any, Callable, Dict, List, NamedTuple, Optional, Sequence, Tuple
 
-import torch
-
 from spg_motion.patches import COMPARE
 from spg_motion.verify.table import Row
 from spg_motion.verify.upstream import common
 
 F64_TOL = 1e-9  # the tree's loop in float64 against the float64 reference
+SEED = 2000  # the compare case i's seed: SEED + i
 
 # settings (the diffusion's attributes) of every method off
 OFF = dict(spg_scale=0.0, icg_scale=0.0, sg_scale=0.0, sg_shift=None, spg_noise="fresh")
@@ -45,58 +43,21 @@ class Case(NamedTuple):
     method: str  # icg, sg or spg_posterior
     settings: Dict[
         str, Any
-    ]  # the diffusion's settings (OF OFF's keys) this case turns on
+    ]  # the diffusion's settings (of OFF's keys) this case turns on
     cfg: bool = False
     grad: bool = False  # a grad-enabled loop: the weak call must run without grad
     extra: Dict[str, Any] = {}
 
 
-class Upstream(NamedTuple):
-    """What the shared rows need from an upstream child (functions of the tree on sys.path)."""
-
-    name: str
-    cases: Sequence[Case]
-    diffusion: Callable[
-        [Case, Optional[Dict[str, Any]]], Any
-    ]  # settings None = all off
-    # sample(diffusion, case, seed) -> (output, [(timestep of a model call, grad enabled)])
-    sample: Callable[[Any, Case, int], Tuple[torch.Tensor, List[Tuple[int, bool]]]]
-    reference: Callable[[Case, int], torch.Tensor]  # float64, the method on
-    float64: Optional[
-        Callable[[], Any]
-    ]  # the tree's loop in float64 (a context manager; None: none)
-    calls_per_step: Callable[[Case], int]  # model calls of one unguided step
-    # steps(diffusion) -> (the original timesteps of a run, in run order; the model's number of
-    # original timesteps, SG's clip and the unit of its shift)
-    steps: Callable[[Any], Tuple[Sequence[int], int]]
-    f32_tol: float
-    # off_runs(): [(name, output, steps log)] of the tree with every method off, for the cases whose
-    # unpatched runs role base saved as base_off[name] = (output, steps log)
-    off_runs: Callable[[], List[Tuple[str, torch.Tensor, List[Tuple[int, bool]]]]]
-    base_off: Dict[str, Tuple[torch.Tensor, List[Tuple[int, bool]]]]
-    cli: Callable[[], List[Row]]
-    seed: Callable[[int], int] = lambda i: 2000 + i
-
-
 def flags(settings: Dict[str, Any]) -> List[str]:
     """The patched CLI's flags for compare settings (OFF's keys; SPG only with its scale and noise)."""
-    out = []
-    if settings.get("icg_scale"):
-        out += ["--icg_scale", repr(settings["icg_scale"])]
-    if settings.get("sg_scale"):
-        out += [
-            "--sg_scale",
-            repr(settings["sg_scale"]),
-            "--sg_shift",
-            str(settings["sg_shift"]),
-        ]
-    if settings.get("spg_scale"):
-        out += [
-            "--spg_scale",
-            repr(settings["spg_scale"]),
-            "--spg_noise",
-            settings["spg_noise"],
-        ]
+    s, out = settings, []
+    if s.get("icg_scale"):
+        out += ["--icg_scale", repr(s["icg_scale"])]
+    if s.get("sg_scale"):
+        out += ["--sg_scale", repr(s["sg_scale"]), "--sg_shift", str(s["sg_shift"])]
+    if s.get("spg_scale"):
+        out += ["--spg_scale", repr(s["spg_scale"]), "--spg_noise", s["spg_noise"]]
     return out
 
 
@@ -104,18 +65,11 @@ def vendored_row(tree: str, core_dir: str = "") -> Row:
     """The tree's spg_compare.py is the project's compare.py, and the one imported."""
     import spg_compare
 
-    path = os.path.join(tree, core_dir, "spg_compare.py")
-    with open(path, "rb") as f:
-        a = f.read()
-    with open(COMPARE, "rb") as f:
-        b = f.read()
-    used = os.path.realpath(spg_compare.__file__) == os.path.realpath(path)
-    return Row(
-        "compare: the tree imports its spg_compare.py == project's compare.py",
-        1,
-        float(not (a == b and used)),
-        0.0,
+    ok = common.vendored(
+        os.path.join(tree, core_dir, "spg_compare.py"), COMPARE, spg_compare
     )
+    check = "compare: the tree imports its spg_compare.py == project's compare.py"
+    return Row(check, 1, float(not ok), 0.0)
 
 
 def told(case: Case, run: Sequence[int], original: int, k: int) -> List[int]:
@@ -147,77 +101,51 @@ def _grad_err(log: Sequence[Tuple[int, bool]], k: int) -> int:
     return abs(len(flags) - len(want)) + sum(int(a != b) for a, b in zip(flags, want))
 
 
-def rows(up: Upstream, tree: str, core_dir: str = "") -> List[Row]:
-    """Every compare row of one upstream (names prefixed 'compare:', the method named in each)."""
-    out = [vendored_row(tree, core_dir)]
+def rows(up: Any, base: Dict[str, Any], run: Callable, tree: str) -> List[Row]:
+    """Every compare row of one upstream (a contract.Upstream: its compare cases, compare_tol and
+    compare_cli; base: role base's saved runs; run(diffusion, case, seed) -> (output, steps log)).
+    """
+    out = [vendored_row(tree, up.core_dir)]
     bits = calls = 0.0
-    off = up.off_runs()
-    for name, got, log in off:
-        want, want_log = up.base_off[name]
+    for i, case in enumerate(up.cases):  # every method off: SPG's cases, off
+        got, log = run(up.diffusion(case, None), case, up.seed(i))
+        want, want_log = base[case.name]["off"]
         bits = common.worst(bits, common.bit_diff(got, want))
         calls += abs(len(log) - len(want_log))
         calls += int([t for t, _ in log] != [t for t, _ in want_log])
-    out += [
-        Row(
-            "compare: every method off: loops bit-identical to unpatched",
-            len(off),
-            bits,
-            0.0,
-        ),
-        Row("compare: every method off: same model calls", len(off), calls, 0.0),
-    ]
+    check, n = "compare: every method off: loops bit-identical to unpatched", len(
+        up.cases
+    )
+    out += [Row(check, n, bits, 0.0)]
+    out += [Row("compare: every method off: same model calls", n, calls, 0.0)]
     by = {}  # type: Dict[str, Dict[str, List[float]]]
-    for i, case in enumerate(up.cases):
-        d = up.diffusion(case, dict(OFF, **case.settings))
-        seed = up.seed(i)
-        got, log = up.sample(d, case, seed)
-        ref = up.reference(case, seed)
-        k = up.calls_per_step(case)
-        run, original = up.steps(d)
+    for i, case in enumerate(up.compare):
+        d, seed = up.diffusion(case, dict(OFF, **case.settings)), SEED + i
+        got, log = run(d, case, seed)
+        want = up.reference(case, seed)
+        k, (steps, original) = up.calls_per_step(case), up.steps(d)
         acc = by.setdefault(case.method, dict(f64=[], f32=[], calls=[], grad=[]))
         if up.float64 is not None:
             with up.float64():
-                got64, _ = up.sample(d, case, seed)
-            acc["f64"].append(common.rel_err(got64, ref))
-        acc["f32"].append(common.rel_err(got, ref))
-        acc["calls"].append(_calls_err(log, told(case, run, original, k)))
+                got64, _ = run(d, case, seed)
+            acc["f64"].append(common.rel_err(got64, want))
+        acc["f32"].append(common.rel_err(got, want))
+        acc["calls"].append(_calls_err(log, told(case, steps, original, k)))
         if case.grad:
             acc["grad"].append(_grad_err(log, k))
     for method, acc in by.items():
-        what, n = METHOD_NAMES[method], len(acc["f32"])
+        what, n, worst = METHOD_NAMES[method], len(acc["f32"]), common.worst
         if acc["f64"]:
-            out.append(
-                Row(
-                    "compare: %s (float64 run) vs reference" % what,
-                    n,
-                    common.worst(*acc["f64"]),
-                    F64_TOL,
-                )
-            )
-        out += [
-            Row(
-                "compare: %s (float32) vs reference" % what,
-                n,
-                common.worst(*acc["f32"]),
-                up.f32_tol,
-            ),
-            Row(
-                "compare: %s: +1 model call per step, at its timestep" % what,
-                n,
-                sum(acc["calls"]),
-                0.0,
-            ),
-        ]
+            check = "compare: %s (float64 run) vs reference" % what
+            out.append(Row(check, n, worst(*acc["f64"]), F64_TOL))
+        check = "compare: %s (float32) vs reference" % what
+        out.append(Row(check, n, worst(*acc["f32"]), up.compare_tol))
+        check = "compare: %s: +1 model call per step, at its timestep" % what
+        out.append(Row(check, n, sum(acc["calls"]), 0.0))
         if acc["grad"]:
-            out.append(
-                Row(
-                    "compare: %s: weak call without grad" % what,
-                    len(acc["grad"]),
-                    sum(acc["grad"]),
-                    0.0,
-                )
-            )
-    return out + up.cli()
+            check = "compare: %s: weak call without grad" % what
+            out.append(Row(check, len(acc["grad"]), sum(acc["grad"]), 0.0))
+    return out + up.compare_cli()
 
 
 def cli_rows(
@@ -231,69 +159,37 @@ def cli_rows(
     """The CLI rows: good (parser, flags, settings) reach args and make(args) (the diffusion); bad
     (parser, flags, flag) exit 2 naming flag (two methods at once name both); absent (arg namespaces)
     give settings off; kwargs(bad settings) raise a ValueError naming the setting."""
-    import contextlib
-    import io
-    import sys
 
     def settings(obj) -> Dict[str, Any]:
         return {k: getattr(obj, k, OFF[k]) for k in OFF if k != "spg_scale"}
 
-    n_good = 0
-    for parser, flags, want in good:
+    def ok(args, want) -> bool:
         want = {k: v for k, v in dict(OFF, **want).items() if k != "spg_scale"}
-        try:
-            args = parse(parser, flags)
-            ok = settings(args) == want and settings(make(args)) == want
-        except BaseException as e:  # SystemExit too
-            sys.stderr.write("compare flags %s %s: %r\n" % (parser, flags, e))
-            ok = False
-        if not ok:
-            sys.stderr.write(
-                "compare flags %s %s did not give %s\n" % (parser, flags, want)
-            )
-        n_good += int(not ok)
-    n_bad = 0
-    for parser, flags, name in bad:
-        err, code = io.StringIO(), None
-        try:
-            with contextlib.redirect_stderr(err):
-                parse(parser, flags)
-        except SystemExit as e:
-            code = e.code
-        ok = code == 2 and all(n in err.getvalue() for n in name.split(" and "))
-        if not ok:
-            sys.stderr.write(
-                "compare bad flags %s %s: exit %r, %r\n"
-                % (parser, flags, code, err.getvalue())
-            )
-        n_bad += int(not ok)
+        return settings(args) == want == settings(make(args))
+
+    n_good = common.flags_err(good, parse, ok)
     off = sum(int(settings(make(a)) != settings(argparse_off())) for a in absent)
-    kw = common.value_error_err(
-        kwargs,
-        [
-            (dict(icg_scale=float("nan")), "icg_scale"),
-            (dict(sg_scale=0.3, sg_shift=0), "sg_shift"),
-            (dict(sg_scale=0.3), "sg_shift"),
-            (dict(spg_noise="pink"), "spg_noise"),
-            (dict(icg_scale=0.5, sg_scale=0.3, sg_shift=4), "icg_scale and sg_scale"),
-        ],
+    kw = common.value_error_err(kwargs, BAD_KWARGS)
+    bad_check = (
+        "compare: bad flags / two methods at once: parser error naming the flags"
     )
+    absent_check = "compare: absent settings (train args, old args.json): off"
     return [
         Row("compare: flags parse and reach the diffusion", len(good), n_good, 0.0),
-        Row(
-            "compare: bad flags / two methods at once: parser error naming the flags",
-            len(bad),
-            n_bad,
-            0.0,
-        ),
-        Row(
-            "compare: absent settings (train args, old args.json): off",
-            len(absent),
-            off,
-            0.0,
-        ),
+        Row(bad_check, len(bad), common.bad_flags_err(bad, parse), 0.0),
+        Row(absent_check, len(absent), off, 0.0),
         Row("compare: bad kwargs: ValueError naming the setting", 5, kw, 0.0),
     ]
+
+
+# bad comparison kwargs of a diffusion, and the setting(s) its ValueError must name
+BAD_KWARGS = [
+    (dict(icg_scale=float("nan")), "icg_scale"),
+    (dict(sg_scale=0.3, sg_shift=0), "sg_shift"),
+    (dict(sg_scale=0.3), "sg_shift"),
+    (dict(spg_noise="pink"), "spg_noise"),
+    (dict(icg_scale=0.5, sg_scale=0.3, sg_shift=4), "icg_scale and sg_scale"),
+]
 
 
 def argparse_off():
@@ -309,50 +205,33 @@ def reproduce_rows(
     """One row per spg_motion.reproduce table of this upstream: every row's command line, parsed by the
     tree's own parser (parse(parser name, the script's arguments)), gives the settings it names
     (comparison methods, SPG's preset, the CFG scale)."""
-    import sys
-
     import spg_core
     from spg_motion.reproduce import tables
+
+    def ok(args, script) -> bool:
+        want = tables.expected_settings(script)
+        good = {k: getattr(args, k) for k in want} == want
+        if "--spg_preset" in script:
+            preset = script[script.index("--spg_preset") + 1]
+            good = good and args.spg_scale == spg_core.PRESETS[preset]["scale"]
+        if "--guidance_param" in script:
+            g = float(script[script.index("--guidance_param") + 1])
+            good = good and float(args.guidance_param) == g
+        return good
 
     out = []
     for key, table in sorted(tables.TABLES.items()):
         if table.upstream != upstream:
             continue
-        bad = n = 0
+        cases = []
         for row in tables.applicable(table):
             argv = tables.command(table, row)
             i = argv.index(table.model_flag)
             script = [a for k, a in enumerate(argv[3:], 3) if k not in (i, i + 1)]
-            n += 1
-            try:
-                args = parse(table.parser, script)
-                want = tables.expected_settings(script)
-                got = {k: getattr(args, k) for k in want}
-                ok = got == want
-                if "--spg_preset" in script:
-                    preset = script[script.index("--spg_preset") + 1]
-                    ok = ok and args.spg_scale == spg_core.PRESETS[preset]["scale"]
-                if "--guidance_param" in script:
-                    g = float(script[script.index("--guidance_param") + 1])
-                    ok = ok and float(args.guidance_param) == g
-            except BaseException as e:  # SystemExit too
-                sys.stderr.write("reproduce %s %s: %r\n" % (key, row, e))
-                ok = False
-            if not ok:
-                sys.stderr.write(
-                    "reproduce %s %s: %s did not parse to its settings\n"
-                    % (key, row, script)
-                )
-            bad += int(not ok)
-        out.append(
-            Row(
-                "compare: reproduce %s: every row's command parses to its settings"
-                % key,
-                n,
-                bad,
-                0.0,
-            )
-        )
+            cases.append((table.parser, script, script))
+        check = "compare: reproduce %s: " % key
+        check += "every row's command parses to its settings"
+        out.append(Row(check, len(cases), common.flags_err(cases, parse, ok), 0.0))
     return out
 
 
@@ -373,17 +252,11 @@ def reference_methods(
 
     s = case.settings
     if case.method == "spg_posterior":
-        spg = dict(
-            scale=s["spg_scale"], kernel=kernel, dim=dim, mask=mask, noise="posterior"
-        )
-        return dict(spg=spg, weak=None)
+        spg = dict(scale=s["spg_scale"], kernel=kernel, dim=dim, mask=mask)
+        return dict(spg=dict(spg, noise="posterior"), weak=None)
     if case.method == "sg":
-        weak = dict(
-            method="sg",
-            scale=s["sg_scale"],
-            shift=compare.sg_steps(s["sg_shift"], steps),
-        )
-        return dict(spg=None, weak=weak)
+        shift = compare.sg_steps(s["sg_shift"], steps)
+        return dict(spg=None, weak=dict(method="sg", scale=s["sg_scale"], shift=shift))
     if independent is None:
 
         def independent(kwargs):

@@ -1,11 +1,9 @@
-"""MotionCLR's harness file: its pipeline, nets, loop, reference and options for the shared rows (``contract``).
-
-``DiffusePipeline.generate_batch`` on CPU, ``[B, T, C]``; a ``LoggingMock`` and the tiny real ``models/unet.py``.
-"""
+"""MotionCLR's harness file: its pipeline, nets, loop, reference and options for the shared rows (``contract``): ``DiffusePipeline.generate_batch`` on CPU, ``[B, T, C]``; a ``LoggingMock`` and the tiny real ``models/unet.py``."""
 
 import contextlib
 import functools
 import io
+import itertools
 import json
 import os
 import shutil
@@ -16,6 +14,7 @@ from typing import Any, Dict, List
 
 import torch
 
+from spg_motion import compare
 from spg_motion.verify import mocks, reference
 from spg_motion.verify.table import Row
 from spg_motion.verify.upstream import common, contract, methods, stubs
@@ -56,9 +55,7 @@ def _case(how: str, settings: Any = SPG_ON, method: str = "spg", **extra):
 
 GRID = [  # SPG on: 3 schedulers x 3 predictions x CFG off/on
     _case(s + " " + p + c, group=(NAMES[s] + " (3 predictions x CFG on/off)", TOL_F32))
-    for s in NAMES
-    for p in PREDICTIONS
-    for c in ("", " cfg")
+    for s, p, c in itertools.product(NAMES, PREDICTIONS, ("", " cfg"))
 ]
 INTERVAL = ("step interval [0.2, 0.7), kernel 9, no padding", TOL_F32)
 REAL = ("real MotionCLR net (tiny, random weights; CFG on/off)", TOL_NET)
@@ -100,8 +97,6 @@ def make(tree: str, work: str, role: str) -> contract.Upstream:
         opt = SimpleNamespace(**OPT, prediction_type=e["pred"], **(settings or {}))
         return gd.DiffusePipeline(opt, model, e["scheduler"], STEPS, CPU, e["dtype"])
 
-    spg_flags = "flags --spg_* (generate and evaluate options): presets, explicit values win, bad values rejected"
-    compare_flags = "compare: flags (generate, evaluate options) reach opt; bad ones, two at once: errors naming them"
     up = contract.Upstream(
         name="motionclr",
         cases=CASES,
@@ -117,9 +112,9 @@ def make(tree: str, work: str, role: str) -> contract.Upstream:
         compare_tol=TOL_F32,
         vendored=lambda: common.vendored_row(tree, __import__("spg_core"), gd),
         from_args=lambda overrides: diffusion(CASES[0], overrides),
-        cli=lambda: [_flags_row(spg_flags, FLAGS)],
-        compare_cli=lambda: [_flags_row(compare_flags, COMPARE_FLAGS, work)]
-        + methods.reproduce_rows("motionclr", lambda p, flags: _options(1, flags)[0]),
+        cli=lambda: [_flags_row(SPG_CLI, FLAGS, BAD)],
+        compare_cli=lambda: [_flags_row(COMPARE_CLI, COMPARE_GOOD, COMPARE_BAD, NO_CFG)]
+        + methods.reproduce_rows("motionclr", lambda p, flags: _options(1, flags)),
         extra=lambda role, saved: _extra(up, ad, role, saved),
         f32_err=common.scaled_err,
     )
@@ -184,13 +179,12 @@ def _real_net(tree: str, case):
     with torch.random.fork_rng():
         torch.manual_seed(1234)
         model = TinyMotionCLR(cond_mask_prob=0.1 * case.cfg, edit_config=ns, **TINY)
-    model.log, forward = [], model.unet.forward  # one call a forward(_with_cfg)
+    model.log = []  # one entry a unet call, i.e. a forward(_with_cfg)
 
-    def logged(x, t, *args, **kwargs):
-        model.log.append((t.detach().clone(), torch.is_grad_enabled()))
-        return forward(x, t, *args, **kwargs)
+    def log(module, inputs):  # CondUnet1D.forward's time_mlp(t): the unet's t
+        model.log.append((inputs[0].detach().clone(), torch.is_grad_enabled()))
 
-    model.unet.forward = logged
+    model.unet.time_mlp.register_forward_pre_hook(log)
     return model.eval()
 
 
@@ -213,10 +207,9 @@ def _x0(kind: str, x_t, v, ab, inverse: bool = False) -> torch.Tensor:
     return v
 
 
+@torch.no_grad()
 def _reference(pipe, case, seed: int) -> torch.Tensor:
-    """generate_batch written out, the case's method in float64 (SPG, SAG's noise: on x0; ICG, SG: on the output), stepped by pipe.scheduler: [B, T, C]."""
-    from spg_motion import compare
-
+    """generate_batch written out without grad, the case's method in float64 (SPG, SAG's noise: on x0; ICG, SG: on the output), stepped by pipe.scheduler: [B, T, C]."""
     model, sched, dtype, s = pipe.model, pipe.scheduler, pipe.torch_dtype, case.settings
     kind, lens, method = sched.config.prediction_type, case.extra["lens"], case.method
     B, T = len(lens), max(lens)
@@ -231,21 +224,17 @@ def _reference(pipe, case, seed: int) -> torch.Tensor:
 
     def denoise(x):  # SPG's weak call at the step's t and ab, in the sample's dtype
         x = x.to(dtype)
-        with torch.no_grad():
-            return _x0(kind, x, call(x, t, enc_text=enc), ab)
+        return _x0(kind, x, call(x, t, enc_text=enc), ab)
 
     for i, t0 in enumerate(sched.timesteps):
         t = torch.full((B,), int(t0), dtype=torch.long)
         ab = float(sched.alphas_cumprod[int(t0)])  # the hook's noise level
-        with torch.no_grad():
-            predict = call(sample, t, enc_text=enc)
+        predict = call(sample, t, enc_text=enc)
         if method in ("icg", "sg"):  # the weak call: random condition / later t
             shift = compare.sg_steps(s["sg_shift"], 1000) if method == "sg" else 0
             e_w = reference.random_embedding(enc).to(dtype) if method == "icg" else enc
-            with torch.no_grad():
-                weak = call(sample, (t + shift).clamp(max=999), enc_text=e_w).double()
-            p = predict.double()
-            predict = (p + s[method + "_scale"] * (p - weak)).to(dtype)
+            weak = call(sample, (t + shift).clamp(max=999), enc_text=e_w)
+            predict = reference.guide(predict, weak, s[method + "_scale"]).to(dtype)
         elif reference.guided_step(i, n, start, stop):
             x0_hat = _x0(kind, sample, predict, ab)
             noise = reference.posterior_noise(sample, x0_hat, ab) if posterior else None
@@ -258,33 +247,31 @@ def _reference(pipe, case, seed: int) -> torch.Tensor:
 
 def _extra(up, ad, role: str, saved: Dict[str, Any]) -> List[Row]:
     """Base: the adapter at scale 0, the counter traces (saved); patched: their rows, spg_scale=0 with the rest set, per prediction type, the schedule, the patch's counters."""
-    grid, n = list(enumerate(GRID)), len(GRID)
-    pipe = functools.partial(up.diffusion, COUNTERS)  # pipe(settings): a fresh one
-    if role == "base":
-        same = 0.0
-        for i, c in grid:
-            out, _ = up.sample(ad.enable_spg(up.diffusion(c, None), 0.0), c, up.seed(i))
-            same = max(same, common.bit_diff(out, saved[c.name]["off"][0]))
-        traces = _trace(pipe(None)), _trace(ad.enable_spg(pipe(None), *SPG_ON))
-        saved["extra"] = dict(same=same, traces=traces)
-        return []
-    bits = calls = 0.0
+    n, pipe = len(GRID), functools.partial(up.diffusion, COUNTERS)  # pipe(settings)
+    base, bits, calls = role == "base", [], 0.0
     by_pred = {}  # type: Dict[str, List[float]]
-    for i, c in grid:
-        want = saved[c.name]["off"]
-        out, log = up.sample(up.diffusion(c, ZERO), c, up.seed(i))
-        bits = max(bits, common.bit_diff(out, want[0]))
-        calls += int(contract.steps_log(log) != want[1])
-        on, _ = up.sample(up.diffusion(c, c.settings), c, up.seed(i))
-        err = common.scaled_err(on, up.reference(c, up.seed(i)))
-        by_pred.setdefault(c.extra["pred"], []).append(err)
+    for i, c in enumerate(GRID):  # base: the adapter at scale 0; patched: ZERO, SPG on
+        off, seed = saved[c.name]["off"], up.seed(i)  # SPG off: (sample, calls)
+        d = ad.enable_spg(up.diffusion(c, None), 0.0) if base else up.diffusion(c, ZERO)
+        out, log = up.sample(d, c, seed)
+        bits.append(common.bit_diff(out, off[0]))
+        calls += int(contract.steps_log(log) != off[1])
+        if not base:
+            on, _ = up.sample(up.diffusion(c, c.settings), c, seed)
+            err = common.scaled_err(on, up.reference(c, seed))
+            by_pred.setdefault(c.extra["pred"], []).append(err)
+    if base:
+        traces = _trace(pipe(None)), _trace(ad.enable_spg(pipe(None), *SPG_ON))
+        saved["extra"] = dict(same=common.worst(*bits), traces=traces)
+        return []
     off = "SPG off, spg_scale=0 with kernel 7 and interval [0.2, 0.9): "
-    rows = [Row(off + "bit-identical to unpatched", n, bits, 0.0)]
+    rows = [Row(off + "bit-identical to unpatched", n, common.worst(*bits), 0.0)]
     rows.append(Row(off + "same model calls as unpatched", n, calls, 0.0))
     check = "adapter with scale 0 = upstream, bit-identical"
     rows.append(Row(check, n, saved["extra"]["same"], 0.0))
     check = "SPG on: loops (float32) vs reference, prediction_type %s (3 schedulers x CFG on/off)"
-    rows += [Row(check % p, len(e), max(e), TOL_F32) for p, e in by_pred.items()]
+    for p, e in by_pred.items():
+        rows.append(Row(check % p, len(e), common.worst(*e), TOL_F32))
     abar = up.diffusion(GRID[0], None).scheduler.alphas_cumprod.double()
     check = "abar_t = scheduler.alphas_cumprod matches the reference linear schedule"
     rows.append(Row(check, 1000, float((abar - ABAR).abs().max()), 1e-5))
@@ -299,7 +286,7 @@ def _trace(pipe) -> Dict[str, list]:
     unet.SELF_ATTN, unet.MONITOR_ATTN = [], []
     trace = dict(after=[], drawn=[], SELF_ATTN=[], MONITOR_ATTN=[])
 
-    def last(name):
+    def last(name):  # forward_with_cfg rebinds the counters (module globals): read anew
         return id(getattr(unet, name)[-1]) if getattr(unet, name) else None
 
     def seen(name, module, inputs):
@@ -347,60 +334,52 @@ def _counter_rows(off: Dict[str, list], on: Dict[str, list], label: str) -> List
 
 
 def _options(which: int, flags):
-    """(opt or None, exit code, stderr) of GenerateOptions (0) or TestOptions (1) on flags (a string or a list), SPG resolved."""
-    from options.evaluate_options import TestOptions
-    from options.generate_options import GenerateOptions
+    """opt of GenerateOptions (0), TestOptions (1), or TestOptions and get_opt of the opt.txt in cwd (2) on flags (a string or a list), SPG resolved."""
+    from options import evaluate_options as ev, generate_options as gen, get_opt
 
-    o, err = (GenerateOptions, TestOptions)[which](), io.StringIO()
-    argv = flags.split() if isinstance(flags, str) else flags
-    try:
-        with contextlib.redirect_stderr(err):
-            o.opt = o.parser.parse_args(argv)
-            o.resolve_spg()
-    except SystemExit as e:
-        return None, e.code, err.getvalue()
-    return o.opt, None, err.getvalue()
+    o = (gen.GenerateOptions, ev.TestOptions, ev.TestOptions)[which]()
+    o.opt = o.parser.parse_args(flags.split() if isinstance(flags, str) else flags)
+    o.resolve_spg()
+    if which == 2:
+        get_opt.get_opt(o.opt, "opt.txt")
+    return o.opt
 
 
-def _flags_row(check: str, table, work: str = "") -> Row:
-    """Both options classes on each (flags, want): want opt's attributes, or the flags a parser error (exit 2) names; with work, --no_cfg survives get_opt of a CFG model's opt.txt, and without it the opt.txt's value stays."""
-    bad = 0
-    for which, (flags, want) in [(w, row) for w in (0, 1) for row in table]:
-        opt, code, err = _options(which, flags)
-        if isinstance(want, dict):
-            bad += int(opt is None or not want.items() <= vars(opt).items())
-        else:
-            bad += int(code != 2 or not all(name in err for name in want))
-    if work:
-        from options.get_opt import get_opt
-
-        with open(os.path.join(work, "opt.txt"), "w") as f:
-            f.write("dataset_name: t2m\ncond_mask_prob: 0.1\n")
-        for flags, want in (("--no_cfg", 0.0), ("", 0.1)):
-            opt = _options(1, flags)[0]
-            get_opt(opt, os.path.join(work, "opt.txt"))
-            bad += int(getattr(opt, "cond_mask_prob", None) != want)
-    return Row(check, 2 * len(table) + 2 * bool(work), float(bad), 0.0)
+def _flags_row(check: str, good, bad, opt_txt=()) -> Row:
+    """Both options classes on good (flags, opt's attributes) and bad (flags, the flags a parser error names, exit 2); opt_txt: (flags, opt's attributes) after get_opt of a CFG model's opt.txt."""
+    with open("opt.txt", "w") as f:  # cwd = work
+        f.write("dataset_name: t2m\ncond_mask_prob: 0.1\n")
+    both = lambda table: [(w, f, want) for w in (0, 1) for f, want in table]  # noqa
+    has = lambda opt, want: want.items() <= vars(opt).items()  # noqa: E731
+    n = common.flags_err(both(good) + [(2,) + c for c in opt_txt], _options, has)
+    n += common.bad_flags_err(both(bad), _options)
+    return Row(check, 2 * len(good + bad) + len(opt_txt), float(n), 0.0)
 
 
-FLAGS = [  # flags -> opt's SPG settings (scale, kernel, start, stop), or () for exit 2
+SPG_CLI = "flags --spg_* (generate and evaluate options): presets, explicit values win, bad values rejected"
+FLAGS = [  # flags -> opt's SPG settings (scale, kernel, start, stop)
     ("", (0.0, 5)),
     ("--spg_preset motionclr", (0.1, 11)),
     ("--spg_preset motionclr-cfg", (0.1, 9)),
     ("--spg_preset motionclr-cfg --spg_scale 0.2 --spg_stop 0.5", (0.2, 9, 0.0, 0.5)),
-    ("--spg_kernel 4", ()),
-    ("--spg_start 0.8 --spg_stop 0.2", ()),
-    ("--spg_preset mdm-kit", ()),
 ]
-FLAGS = [(f, contract.spg("", *w).settings if w else w) for f, w in FLAGS]
-COMPARE_FLAGS = [  # flags -> opt's attributes, or the flags the parser error names
+FLAGS = [(f, contract.spg("", *w).settings) for f, w in FLAGS]
+# bad values: exit 2 (the error names no flag in particular)
+BAD = ["--spg_kernel 4", "--spg_start 0.8 --spg_stop 0.2", "--spg_preset mdm-kit"]
+BAD = [(f, "") for f in BAD]
+COMPARE_CLI = "compare: flags (generate, evaluate options) reach opt; bad ones, two at once: errors naming them"
+COMPARE_GOOD = [  # flags -> opt's attributes
     ("--icg_scale 0.5", dict(icg_scale=0.5, sg_scale=0.0, sg_shift=None)),
     ("--sg_preset mdm-a2m", dict(icg_scale=0.0, sg_scale=0.3, sg_shift=40)),
     ("--spg_preset motionclr-cfg --spg_noise posterior", dict(spg_noise="posterior")),
     ("--no_cfg", dict(no_cfg=True, cond_mask_prob=0.0)),
     ("", dict(no_cfg=False)),
-    ("--spg_preset motionclr --icg_scale 0.5", ("--spg_scale", "--icg_scale")),
-    ("--sg_scale 0.3", ("--sg_shift",)),
-    ("--icg_scale 0.1 --sg_scale 0.3 --sg_shift 2", ("--icg_scale", "--sg_scale")),
-    ("--spg_noise pink", ("--spg_noise",)),
+]
+# --no_cfg survives get_opt of a CFG model's opt.txt; without it, the opt.txt's value stays
+NO_CFG = [("--no_cfg", dict(cond_mask_prob=0.0)), ("", dict(cond_mask_prob=0.1))]
+COMPARE_BAD = [  # flags -> the flags the parser error names
+    ("--spg_preset motionclr --icg_scale 0.5", "--spg_scale and --icg_scale"),
+    ("--sg_scale 0.3", "--sg_shift"),
+    ("--icg_scale 0.1 --sg_scale 0.3 --sg_shift 2", "--icg_scale and --sg_scale"),
+    ("--spg_noise pink", "--spg_noise"),
 ]

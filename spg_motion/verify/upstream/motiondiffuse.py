@@ -1,16 +1,18 @@
-"""MotionDiffuse's harness file: DDPMTrainer's diffusion, its loops and scripts (``contract``).
+"""MotionDiffuse's harness file: DDPMTrainer's diffusion, loops, scripts (``contract``).
 
-A tiny ``MotionTransformer`` (``TREE/text2motion`` first on ``sys.path``), weights random;
-eps prediction, fixed small variances, DDPMTrainer's linear schedule (1000 steps, and 50);
-4 texts, lengths 196, 120, 61, 40, ``[B, T, 263]``: ``DDPMTrainer.generate`` (``length``
-``[B]`` as visualization.py passes it, ``[B, 1]`` as the evaluator) and ``ddim_sample_loop``.
-Stand-ins: a tiny deterministic ``clip`` (``encode_text`` runs it); mmcv, cv2 (scipy,
-matplotlib, PIL if missing), never called; in the CLI rows the data loaders, evaluator
-networks and skeleton recovery, which stop the scripts once the diffusion has sampled.
+A tiny ``MotionTransformer`` (``TREE/text2motion`` first on ``sys.path``), random
+weights; eps prediction, fixed small variances, DDPMTrainer's linear schedule (1000 and
+50 steps); 4 texts, lengths 196, 120, 61, 40, ``[B, T, 263]``: ``DDPMTrainer.generate``
+(``length`` ``[B]`` as visualization.py passes it, ``[B, 1]`` as the evaluator) and
+``ddim_sample_loop``. Stand-ins: a tiny deterministic ``clip`` (``encode_text`` runs
+it); mmcv, cv2 (scipy, matplotlib, PIL if missing), never called; in the CLI rows the
+data loaders, evaluator networks and skeleton recovery, which stop the scripts once
+the diffusion has sampled.
 """
 
 import argparse
 import contextlib
+import functools
 import io
 import os
 import runpy
@@ -38,11 +40,11 @@ TINY.update(text_ff_size=64, num_text_layers=1, text_num_heads=2)
 START, INTERVAL = (0.3, 5, 0.0, 1.0), (0.5, 7, 0.2, 0.6)
 # float32 rows: max |a - b| / max(1, max |ref|), on the sample's scale: an untrained eps
 # makes x0 up to 158 times too large (first of 1000 linear steps), samples reach 1e4 to
-# 1.5e6, and float32 rounding of that scale lands on every element (per element up to 0.2
-# after 1000 steps). Measured up to 2.3e-6; the float64 rows: only float32 rounding left.
+# 1.5e6, and float32 rounding of that scale lands on every element (per element up to
+# 0.2 after 1000 steps). Measured up to 2.3e-6; the float64 rows: only float32 rounding.
 LOOP_TOL = 1e-5
 # compare rows, float32, per element: eps prediction and SAG's noise (/ sqrt(1 - abar),
-# 0.045 at the last of 50 steps) amplify rounding (1.0e-2, SG 8e-4): MDM's amplified tol.
+# 0.045 at the last of 50 steps) amplify rounding (1.0e-2, SG 8e-4): MDM's amplified tol
 COMPARE_F32_TOL = 3e-2
 
 
@@ -78,25 +80,19 @@ def make(tree: str, work: str, role: str) -> contract.Upstream:
     _install_clip()
     from spg_motion.adapters.motiondiffuse import enable_spg
 
-    def vendored():
-        from models import gaussian_diffusion as gd
-
-        return common.vendored_row(code, __import__("spg_core"), gd)
-
     kw = dict(name="motiondiffuse", cases=CASES, compare=COMPARE, sample=_sample)
-    kw.update(reference=_reference, compare_tol=COMPARE_F32_TOL)
-    kw.update(vendored=vendored, compare_cli=_compare_cli, extra=_extra)
+    kw.update(reference=_reference, compare_tol=COMPARE_F32_TOL, extra=_extra)
     kw.update(host_reads=_host_reads, f32_err=common.scaled_err, core_dir="text2motion")
+    kw.update(cli=lambda: _cli_rows(code, work), compare_cli=_compare_cli)
+    # guided-diffusion's adapter and vendored row; its own: a GaussianDiffusion's steps
+    # (no timestep_map), 1 network call a step, the float64 run in _sample (its network)
+    kw.update(contract.guided(code, enable_spg, GD), calls_per_step=lambda case: 1)
+    kw.update(steps=lambda d: (list(range(d.num_timesteps))[::-1], d.num_timesteps))
+    kw.update(float64=lambda: mock.patch.dict(_F64, on=True), seed=lambda i: SEED + i)
     return contract.Upstream(
         diffusion=lambda case, s: _trainer(case.extra["steps"], s).diffusion,
-        adapter=lambda d, case: enable_spg(d, *common.settings_of(case.settings)),
-        calls_per_step=lambda case: 1,
-        steps=lambda d: (list(range(d.num_timesteps))[::-1], d.num_timesteps),
         groups=lambda c: (LOOP[c.extra["loop"]], "on the sample's scale", LOOP_TOL),
         from_args=lambda overrides: _trainer(50, overrides).diffusion,  # CASES[0]'s
-        cli=lambda: _cli_rows(code, work),
-        seed=lambda i: SEED + i,
-        float64=lambda: mock.patch.dict(_F64, on=True),
         **kw,
     )
 
@@ -105,7 +101,7 @@ child = contract.child(make)
 
 
 def _install_clip() -> None:
-    """sys.modules['clip']: a tiny CLIP (width 512, 77 tokens, ids < 128, end id the max)."""
+    """sys.modules['clip']: a tiny CLIP (width 512, 77 tokens, ids < 128, end: max)."""
 
     def load(name, device="cpu", jit=False):
         m = torch.nn.Module()
@@ -124,60 +120,57 @@ def _install_clip() -> None:
     sys.modules["clip"] = types.SimpleNamespace(load=load, tokenize=tokenize)
 
 
-# ---------------------------------------------------------------- network, loops
-
-_READS = []  # type: List[Any]  # in _host_reads: [reads, reads in the network, marks]
 _F64 = dict(on=False)  # float64(): _sample in common.float64_sampling, float64 network
 
 
-def _model(eff: bool, f64: bool = False):
-    """MotionTransformer at width 16, weights random, eval, logging its calls (f64: in
-    float64, its float32 timestep embedding widened on the way in)."""
+def _model(eff: bool) -> torch.nn.Module:
+    """MotionTransformer at width 16, weights random, eval, logging calls in .calls."""
     from models.transformer import MotionTransformer
 
+    def log(module, inputs):  # (timesteps[0], grad enabled) as ints: thousands of small
+        # logged tensors fragment the heap (~0.8 MB a call)
+        module.calls.append((int(inputs[1].reshape(-1)[0]), torch.is_grad_enabled()))
+
     m = MotionTransformer(NFEATS, num_frames=T, no_clip=False, no_eff=not eff, **TINY)
-    g = torch.Generator()
-    g.manual_seed(WEIGHT_SEED)
+    g = torch.Generator().manual_seed(WEIGHT_SEED)
     with torch.no_grad():
         for name, p in m.named_parameters():
             if not name.startswith("clip."):
                 w = torch.randn(p.shape, generator=g, dtype=torch.float64)
                 w = w / (p.shape[-1] if p.dim() > 1 else 16) ** 0.5
                 p.copy_((w * (OUT_SCALE if name.startswith("out.") else 1.0)).float())
-    m.eval().register_forward_pre_hook(_enter)
-    m.register_forward_hook(_leave)
-    if f64:
-        m = m.double().requires_grad_(False)
-        m.time_embed.register_forward_pre_hook(
-            lambda _, i: tuple(x.double() for x in i)
-        )
     m.calls = []
+    m.eval().register_forward_pre_hook(log)
     return m
 
 
-def _enter(module, inputs) -> None:
-    """Forward pre-hook: mark the reads so far; log (timesteps[0], grad enabled) as ints
-    (thousands of small logged tensors fragment the heap: ~0.8 MB a call)."""
-    if _READS:
-        _READS[2].append(_READS[0][0])
-    module.calls.append((int(inputs[1].reshape(-1)[0]), torch.is_grad_enabled()))
-
-
-def _leave(module, inputs, output) -> None:
-    if _READS:
-        _READS[1] += _READS[0][0] - _READS[2].pop()
+def _net(case, f64: bool = False):
+    """(_model, model_kwargs as DDPMTrainer.generate_batch makes them); f64: float64."""
+    model = _model(case.extra["eff"])
+    with torch.no_grad():
+        xf_proj, xf_out = model.encode_text(TEXTS, torch.device("cpu"))
+    n = torch.tensor(LENGTHS)  # m_lens: [B] (visualization) or [B, 1] (the evaluator)
+    n = n.view(-1, 1) if case.extra.get("column") else n
+    dtype = torch.float64 if f64 else torch.float32
+    kwargs = dict(xf_proj=xf_proj.to(dtype), xf_out=xf_out.to(dtype), length=n)
+    if f64:  # its float32 timestep embedding widened on the way in
+        model = _model(case.extra["eff"]).double().requires_grad_(False)
+        model.time_embed.register_forward_pre_hook(lambda _, i: (i[0].double(),))
+    return model, kwargs
 
 
 def _host_reads(fn: Callable[[], Any]) -> int:
-    """Host reads of fn() outside the network (generate_src_mask reads length per call)."""
-    reads = [0]
-    _READS[:] = [reads, 0, []]
-    try:
-        with common.count_host_reads(reads):
-            fn()
-        return reads[0] - _READS[1]
-    finally:
-        del _READS[:]
+    """Host reads of fn() outside the network (its generate_src_mask reads length)."""
+    from models.transformer import MotionTransformer
+
+    inside = [0]  # the network's own reads (and its call log's)
+
+    def call(self, *args, **kwargs):
+        with common.count_host_reads(inside):
+            return torch.nn.Module.__call__(self, *args, **kwargs)
+
+    with mock.patch.object(MotionTransformer, "__call__", call, create=True):
+        return common.host_reads(fn) - inside[0]
 
 
 def _trainer(steps: int, settings: Optional[Dict[str, Any]] = None, model=None):
@@ -189,19 +182,10 @@ def _trainer(steps: int, settings: Optional[Dict[str, Any]] = None, model=None):
     return DDPMTrainer(opt, torch.nn.Identity() if model is None else model)
 
 
-def _kwargs(model, case, dtype=torch.float32) -> Dict[str, Any]:
-    """model_kwargs as DDPMTrainer.generate_batch builds them: encode_text's, length."""
-    with torch.no_grad():
-        xf_proj, xf_out = model.encode_text(TEXTS, torch.device("cpu"))
-    n = torch.tensor(LENGTHS)  # m_lens: [B] (visualization) or [B, 1] (the evaluator)
-    n = n.view(-1, 1) if case.extra.get("column") else n
-    return dict(xf_proj=xf_proj.to(dtype), xf_out=xf_out.to(dtype), length=n)
-
-
 def _sample(d, case, seed: int):
-    """The case's loop with diffusion d: (sample [B, T, 263], the network's call log)."""
-    model, f64, loop = _model(case.extra["eff"]), _F64["on"], LOOP[case.extra["loop"]]
-    kwargs = _kwargs(model, case, torch.float64 if f64 else torch.float32)
+    """The case's loop with diffusion d: (sample [B, T, 263], the network's calls)."""
+    f64, loop = _F64["on"], LOOP[case.extra["loop"]]
+    model, kwargs = _net(case, f64)
     if loop == "p_sample_loop" and not f64:  # generate, d the trainer's diffusion
         tr = _trainer(case.extra["steps"], None, model)
         tr.diffusion = d
@@ -209,7 +193,6 @@ def _sample(d, case, seed: int):
         with contextlib.redirect_stderr(io.StringIO()):  # its tqdm bar
             out = tr.generate(TEXTS, kwargs["length"], NFEATS)
         return torch.stack(out), model.calls
-    model = _model(case.extra["eff"], True) if f64 else model
     with common.float64_sampling(GD) if f64 else contextlib.nullcontext():
         torch.manual_seed(seed)
         out = getattr(d, loop)(model, SHAPE, clip_denoised=False, model_kwargs=kwargs)
@@ -217,55 +200,43 @@ def _sample(d, case, seed: int):
 
 
 def _reference(case, seed: int) -> torch.Tensor:
-    """spg_motion.verify.reference.sample of the case, its method on, float64 network."""
+    """spg_motion.verify.reference.sample of the case, its method on (float64)."""
     from spg_motion.verify import reference as ref
     from spg_motion.verify.mocks import make_mask_btc
 
-    model, mask = _model(case.extra["eff"]), make_mask_btc(LENGTHS, T)
-    steps = case.extra["steps"]
+    mask, steps = make_mask_btc(LENGTHS, T), case.extra["steps"]
     if case.method == "spg":
         s = common.settings_of(case.settings)
         spg = dict(scale=s[0], kernel=s[1], start=s[2], stop=s[3], dim=1, mask=mask)
         kw = dict(spg=spg)
-    else:
+    else:  # ICG's independent condition: random xf_proj and xf_out
 
         def indep(k):
             return dict(k, **{n: ref.random_embedding(k[n]) for n in XF})
 
         kw = methods.reference_methods(case, steps, mask, dim=1, independent=indep)
-    kw.update(var="small", pred="eps", model_kwargs=_kwargs(model, case, torch.float64))
+    model, kw["model_kwargs"] = _net(case, True)  # (its draws: before the seed)
+    kw.update(var="small", pred="eps")
     kw["method"] = "ddim" if case.extra["loop"] == "ddim" else "ddpm"
-    model = _model(case.extra["eff"], True)  # (draws: before the seed)
     torch.manual_seed(seed)
     with torch.no_grad():  # (else autograd chains all the steps' network calls)
         return ref.sample(model, SHAPE, ref.betas_for("linear", steps), **kw)
 
 
-# ---------------------------------------------------------------- extra rows
-
-FLOOR = (
-    "SPG off: loops (float32) vs reference, on the sample's scale (the float32 floor)"
-)
-PAD = "mask from length: padding content of x_T leaves real frames bit-identical (patch, adapter)"
-LEAK = "control: without the length mask, padding content changes real frames"
-GRAD = "SPG on: weak call under no_grad, main call differentiable (patch, adapter)"
-
-
 def _pad_and_grad(d) -> Tuple[float, List[Any]]:
-    """max |a - b| over the real frames of two p_sample_loops (50 steps), from x_T and from
-    x_T with other, large padding frames; the log of one p_mean_variance call with grad
-    enabled (as a gradient-based guidance makes it), + whether x0 is differentiable."""
+    """(max |a - b| on real frames, 50 steps from x_T and from x_T with large padding;
+    the log of one p_mean_variance with grad enabled, + x0's requires_grad)."""
     from spg_motion.verify.mocks import make_mask_btc
 
-    g, real = torch.Generator(), make_mask_btc(LENGTHS, T).expand(SHAPE)
-    g.manual_seed(SEED)
+    g, real = torch.Generator().manual_seed(SEED), make_mask_btc(LENGTHS, T)
+    real = real.expand(SHAPE)
     x, other = torch.randn(SHAPE, generator=g), 50.0 * torch.randn(SHAPE, generator=g)
-    model, outs = _model(True), []
-    kw = dict(clip_denoised=False, model_kwargs=_kwargs(model, CASES[0]))
+    model, kwargs = _net(CASES[0])
+    kw, outs = dict(clip_denoised=False, model_kwargs=kwargs), []
     for x_T in (x, torch.where(real, x, other)):
         torch.manual_seed(SEED + 1)
         outs.append(d.p_sample_loop(model, SHAPE, x_T.clone(), **kw).double())
-    torch.manual_seed(5)
+    torch.manual_seed(5)  # grad enabled, as a gradient-based guidance makes it
     model.calls, x = [], torch.randn(SHAPE).requires_grad_(True)
     t = torch.full((B,), d.num_timesteps // 2, dtype=torch.long)
     with torch.enable_grad():
@@ -275,7 +246,7 @@ def _pad_and_grad(d) -> Tuple[float, List[Any]]:
 
 
 def _extra(role: str, saved: Dict[str, Any]) -> List[Row]:
-    """The length mask against padding (and its control), the weak call's grad, the floor."""
+    """The length mask against padding (+ control), the weak call's grad, the floor."""
     from spg_motion.adapters import guided_diffusion as shared
     from spg_motion.adapters.motiondiffuse import enable_spg
 
@@ -286,10 +257,9 @@ def _extra(role: str, saved: Dict[str, Any]) -> List[Row]:
         unmasked = shared.enable_spg(_trainer(50).diffusion, *s, dim=1)
         saved["pad_unmasked"] = _pad_and_grad(unmasked)[0]
         return []
-    d = _trainer(50, CASES[0].settings).diffusion
-    t = d.num_timesteps // 2
-    want = [(t, True), (t, False), (-1, True)]
-    pad, grad_log = _pad_and_grad(d)
+    pad, grad_log = _pad_and_grad(_trainer(50, CASES[0].settings).diffusion)
+    pad += saved["pad_adapter"]
+    want = [(25, True), (25, False), (-1, True)]  # t = 25 of 50: main, weak call; x0
     grad = int(grad_log != want) + int(saved["grad_adapter"] != want)
     floor = []  # SPG off against the reference with SPG off: 1000 steps, DDIM
     for i, c in enumerate(CASES):
@@ -297,11 +267,15 @@ def _extra(role: str, saved: Dict[str, Any]) -> List[Row]:
             off = c._replace(settings=dict(c.settings, spg_scale=0.0))
             ref_off = _reference(off, SEED + i)
             floor.append(common.scaled_err(saved[c.name]["off"][0], ref_off))
+    f32 = "SPG off: loops (float32) vs reference, on the sample's scale"
+    mask = "mask from length: padding content of x_T leaves real frames bit-identical"
+    leak = "control: without the length mask, padding content changes real frames"
+    grad_check = "SPG on: weak call under no_grad, main call differentiable"
     return [
-        Row(FLOOR, len(floor), max(floor), LOOP_TOL),
-        Row(PAD, 2, pad + saved["pad_adapter"], 0.0),
-        Row(LEAK, 1, float(not saved["pad_unmasked"] > 0), 0.0),
-        Row(GRAD, 2, grad, 0.0),
+        Row(f32 + " (the float32 floor)", len(floor), max(floor), LOOP_TOL),
+        Row(mask + " (patch, adapter)", 2, pad, 0.0),
+        Row(leak, 1, float(not saved["pad_unmasked"] > 0), 0.0),
+        Row(grad_check + " (patch, adapter)", 2, grad, 0.0),
     ]
 
 
@@ -332,7 +306,7 @@ _Stop = type("_Stop", (Exception,), {})  # ends a script run: args[0], its globa
 
 
 def _write_opt(work: str) -> str:
-    """A trained-model folder as MotionDiffuse saves it (opt.txt, meta/, model/), tiny."""
+    """A tiny trained-model folder as MotionDiffuse saves it (opt.txt, meta, model)."""
     from models.transformer import MotionTransformer
 
     ckpt = os.path.join(work, "cli", "checkpoints")
@@ -354,9 +328,8 @@ def _write_opt(work: str) -> str:
     return os.path.join(save, "opt.txt")
 
 
-def _run_script(path: str, argv: List[str]):
-    """runpy the script with the stand-ins: (exit code or 'stopped', stderr, its globals
-    at the stop, MotionTransformer calls)."""
+def _run_script(code: str, opt: str, script: str, flags: str):
+    """tools/SCRIPT up to the stop: ((steps, settings), output name, network calls)."""
     import datasets
     from models.transformer import MotionTransformer
     from utils import motion_process
@@ -364,127 +337,100 @@ def _run_script(path: str, argv: List[str]):
     def stop(*a):  # called from the script's own functions
         raise _Stop(sys._getframe(1).f_globals)
 
-    fakes = [  # recover_from_ric after generate (visualization.py); get_motion_loader in
-        (motion_process, "recover_from_ric", stop),  # evaluation(), the diffusion built
-        (datasets, "get_dataset_motion_loader", lambda *a: (None, None)),
-        (datasets, "EvaluatorModelWrapper", lambda opt: None),
-        (datasets, "get_motion_loader", stop),  # evaluation.py: set_device on CPU too
-        (torch.cuda, "set_device", lambda device: None),
+    path = os.path.join(code, "tools", SCRIPTS[script])
+    vis = ["--opt_path", opt, "--text", "a person jumps", "--motion_length", "40"]
+    argv = [path] + (vis if script == "vis" else [opt]) + flags.split()
+    err, calls, no_loader = io.StringIO(), [0], lambda *a: (None, None)
+    fakes = [  # recover_from_ric after generate (visualization.py), get_motion_loader
+        mock.patch.object(motion_process, "recover_from_ric", stop),  # in evaluation()
+        mock.patch.object(datasets, "get_motion_loader", stop),  # (the diffusion built)
+        mock.patch.object(datasets, "get_dataset_motion_loader", no_loader),
+        mock.patch.object(datasets, "EvaluatorModelWrapper", lambda opt: None),
+        mock.patch.object(torch.cuda, "set_device", lambda device: None),  # on CPU too
+        common.count_calls(MotionTransformer, ["forward"], calls),
+        common.argv(argv),
+        contextlib.redirect_stdout(io.StringIO()),
+        contextlib.redirect_stderr(err),  # (the tqdm bars too)
     ]
-    err, calls, g = io.StringIO(), [0], {}
-    with contextlib.ExitStack() as stack:
-        for obj, name, value in fakes:
-            stack.enter_context(mock.patch.object(obj, name, value))
-        stack.enter_context(common.count_calls(MotionTransformer, ["forward"], calls))
-        stack.enter_context(common.argv([path] + argv))
-        stack.enter_context(contextlib.redirect_stdout(io.StringIO()))
-        stack.enter_context(contextlib.redirect_stderr(err))
-        try:
+    try:
+        with contextlib.ExitStack() as stack:
+            for fake in fakes:
+                stack.enter_context(fake)
             runpy.run_path(path, run_name="__main__")
-            code = 0
-        except SystemExit as e:
-            code = e.code
-        except _Stop as e:
-            code, g = "stopped", e.args[0]
-    return code, err.getvalue(), g, calls[0]
+        g = {}  # type: Dict[str, Any]  # ran to its end, no stop: KeyError below
+    except _Stop as e:
+        g = e.args[0]
+    except SystemExit:  # a parser error: its message on stderr
+        sys.stderr.write(err.getvalue()[-2000:])
+        raise
+    d, log = g["trainer"].diffusion, g.get("log_file")
+    out = g["args"].result_path if script == "vis" else log
+    written = script == "vis" or os.path.isfile(log)  # the evaluation log (cwd: work)
+    return (d.num_timesteps, common.settings_of(d)), out if written else None, calls[0]
 
 
 def _cli_rows(code: str, work: str) -> List[Row]:
-    """The flags through tools/visualization.py and tools/evaluation.py into the diffusion,
-    the output names, bad flags; absent settings off; bad kwargs."""
-    from spg_motion.verify import reference as ref
-
-    opt = _write_opt(work)
-    vis = ["--opt_path", opt, "--text", "a person jumps", "--motion_length", "40"]
-
-    def run(s: str, flags: str):
-        path = os.path.join(code, "tools", SCRIPTS[s])
-        return _run_script(path, (vis if s == "vis" else [opt]) + flags.split())
-
-    flag_err = name_err = call_err = bad_err = 0
-    for s, flags, want, name in CLI_GOOD:
-        log = os.path.join(work, name)
-        if s == "ev" and os.path.exists(log):
-            os.remove(log)
-        exit_code, err, g, calls = run(s, flags)
-        d = getattr(g.get("trainer"), "diffusion", None)
-        ok = exit_code == "stopped" and d is not None and d.num_timesteps == STEPS
-        if not (ok and common.settings_of(d) == want):
-            sys.stderr.write("%s %s: %r %s\n" % (s, flags, exit_code, err[-2000:]))
-            flag_err += 1
-        if s == "vis":
-            got = getattr(g.get("args"), "result_path", None)
-            on = [ref.guided_step(i, STEPS, *want[2:]) for i in range(STEPS)]
-            call_err += int(calls != STEPS + (want[0] != 0) * sum(on))
-        else:
-            got = g.get("log_file") if os.path.isfile(log) else None
-        if got != name:
-            sys.stderr.write("%s %s: output %r, not %r\n" % (s, flags, got, name))
-            name_err += 1
-    for case in CLI_BAD:
-        exit_code, err, _, _ = run(*case.split(" ", 1))
-        if not (exit_code == 2 and case.split()[1] in err):
-            sys.stderr.write("bad flags %s: %r, %r\n" % (case, exit_code, err))
-            bad_err += 1
-    n, n_vis = len(CLI_GOOD), sum(1 for g in CLI_GOOD if g[0] == "vis")
-    bad_kw = common.value_error_err(lambda kw: _trainer(50, kw), common.BAD_KWARGS)
-    check = "flags parse (visualization.py, evaluation.py) and reach DDPMTrainer's diffusion"
-    names = "output names carry the SPG settings (gif, evaluation log)"
-    calls = "visualization.py: 1 network call per step, 2 on guided steps"
-    absent = "absent SPG settings (training options, old opt.txt): off"
-    return [
-        Row(check, n, flag_err, 0.0),
-        Row(names, n, name_err, 0.0),
-        Row(calls, n_vis, call_err, 0.0),
-        Row("bad SPG flags: parser error naming the flag", len(CLI_BAD), bad_err, 0.0),
-        Row(absent, 2, _absent(opt), 0.0),
-        Row("bad spg_* kwargs: ValueError naming the argument", 4, bad_kw, 0.0),
-    ]
-
-
-def _absent(opt_path: str) -> int:
-    """Training options (TrainCompOptions) and an old opt.txt (get_opt) whose SPG is on."""
+    """The flags through visualization.py and evaluation.py; absent settings; errors."""
     from options.train_options import TrainCompOptions
+    from spg_motion.verify import reference as ref
     from trainers import DDPMTrainer
     from utils.get_opt import get_opt
 
-    p = TrainCompOptions()
+    opt = _write_opt(work)
+    run = functools.lru_cache(None)(functools.partial(_run_script, code, opt))
+
+    def want(settings, name):  # as _run_script's; calls: 1 a step, 2 on a guided one
+        on = sum(ref.guided_step(i, STEPS, *settings[2:]) for i in range(STEPS))
+        return (STEPS, settings), name, STEPS + (settings[0] != 0) * on
+
+    def err(i: int, cases) -> int:  # the cases whose run's [i] is not want's
+        return common.flags_err(cases, run, lambda got, w: got[i] == w[i])
+
+    good = [(s, flags, want(*w)) for s, flags, *w in CLI_GOOD]
+    vis = [c for c in good if c[0] == "vis"]
+    bad = [(c.split()[0], c.split(" ", 1)[1], c.split()[1]) for c in CLI_BAD]
+    p = TrainCompOptions()  # absent: training options, an old opt.txt (get_opt)
     p.initialize()
     train = p.parser.parse_args(["--name", "x"])  # (BaseOptions.parse: mmcv's)
     train.is_train, train.device = True, torch.device("cpu")
     with contextlib.redirect_stdout(io.StringIO()):
-        old = get_opt(opt_path, torch.device("cpu"))
+        old = get_opt(opt, torch.device("cpu"))
     ds = [DDPMTrainer(o, torch.nn.Identity()).diffusion for o in (train, old)]
-    return sum(int(common.settings_of(d) != common.OFF) for d in ds)
+    absent = sum(int(common.settings_of(d) != common.OFF) for d in ds)
+    bad_kw = common.value_error_err(lambda kw: _trainer(50, kw), common.BAD_KWARGS)
+    check = "flags parse (visualization.py, evaluation.py) and reach "
+    check += "DDPMTrainer's diffusion"
+    names = "output names carry the SPG settings (gif, evaluation log)"
+    calls = "visualization.py: 1 network call per step, 2 on guided steps"
+    absent_check = "absent SPG settings (training options, old opt.txt): off"
+    bad_check = "bad SPG flags: parser error naming the flag"
+    return [
+        Row(check, len(good), err(0, good), 0.0),
+        Row(names, len(good), err(1, good), 0.0),
+        Row(calls, len(vis), err(2, vis), 0.0),
+        Row(bad_check, len(bad), common.bad_flags_err(bad, run), 0.0),
+        Row(absent_check, 2, absent, 0.0),
+        Row("bad spg_* kwargs: ValueError naming the argument", 4, bad_kw, 0.0),
+    ]
 
 
 def _compare_cli() -> List[Row]:
-    """--icg_* / --sg_* / --spg_noise of options/spg_options.py resolve (set_spg_options
-    copies them to opt); bad ones, two methods at once: parser errors naming the flags.
-    """
+    """options/spg_options.py's --icg_*, --sg_*, --spg_noise: reach opt; errors."""
     from options import spg_options as so
 
-    def parse(flags: str):  # (exit code: None if parsed, stderr, opt)
-        p, err = argparse.ArgumentParser(), io.StringIO()
+    def parse(_, flags: str):  # the opt that set_spg_options fills
+        p = argparse.ArgumentParser()
         so.add_spg_options(p)
-        try:
-            with contextlib.redirect_stderr(err):
-                args = so.resolve_spg_options(p, p.parse_args(flags.split()))
-            return None, "", so.set_spg_options(argparse.Namespace(), args)
-        except SystemExit as e:
-            return e.code, err.getvalue(), None
+        args = so.resolve_spg_options(p, p.parse_args(flags.split()))
+        return so.set_spg_options(argparse.Namespace(), args)
 
-    good = [("--icg_scale 0.5", dict(ICG, sg_scale=0.0)), ("--sg_preset mdm-a2m", SG)]
-    good += [("--spg_scale 0.3 --spg_noise posterior", dict(spg_noise="posterior"))]
-    bad = [("--spg_scale 0.3 --icg_scale 0.5", "--spg_scale --icg_scale")]
-    bad += [("--sg_scale 0.3", "--sg_shift"), ("--spg_noise pink", "--spg_noise")]
-    failures = 0
-    for flags, want in good:
-        code, _, opt = parse(flags)
-        bad_opt = code is not None or any(getattr(opt, k) != v for k, v in want.items())
-        failures += int(bad_opt)
-    for flags, names in bad:
-        code, err, _ = parse(flags)
-        failures += int(code != 2 or any(n not in err for n in names.split()))
+    o = "spg_options"  # bad: bad values, two methods at once: parser errors naming them
+    good = [(o, "--icg_scale 0.5", dict(ICG, sg_scale=0.0))]
+    good += [(o, "--sg_preset mdm-a2m", SG)]
+    good += [(o, "--spg_scale 0.3 --spg_noise posterior", dict(spg_noise="posterior"))]
+    bad = [(o, "--spg_scale 0.3 --icg_scale 0.5", "--spg_scale and --icg_scale")]
+    bad += [(o, "--sg_scale 0.3", "--sg_shift"), (o, "--spg_noise pink", "--spg_noise")]
+    n = common.flags_err(good, parse, lambda opt, w: w.items() <= vars(opt).items())
+    n += common.bad_flags_err(bad, parse)
     check = "compare: flags (options/spg_options.py) resolve; bad ones, two at once: "
-    return [Row(check + "errors naming them", len(good) + len(bad), failures, 0.0)]
+    return [Row(check + "errors naming them", len(good) + len(bad), n, 0.0)]

@@ -13,6 +13,7 @@ a missing scipy, the normalisation files read from the cwd (WORK); ``np.float`` 
 
 import contextlib
 import io
+import itertools
 import os
 import sys
 import types
@@ -21,6 +22,8 @@ from typing import Any, Dict, List, Optional
 import numpy as np
 import torch
 
+from spg_motion.verify import reference as ref
+from spg_motion.verify.mocks import make_mask
 from spg_motion.verify.table import Row
 from spg_motion.verify.upstream import common, contract, methods, stubs
 
@@ -32,22 +35,30 @@ LOOP_TOL, LOOP_TOL_1000 = 1e-4, 1e-3
 TEXT = "--spg_preset omnicontrol-spatial-prompt"  # scale 0.2, kernel 3
 SPATIAL = "--spg_preset omnicontrol-spatial"  # scale 0.1, kernel 3
 INTERVAL = "--spg_scale 0.5 --spg_kernel 7 --spg_start 0.2 --spg_stop 0.6"
-SETTINGS = {TEXT: (0.2, 3, 0.0, 1.0), SPATIAL: (0.1, 3, 0.0, 1.0)}
-SETTINGS[INTERVAL] = (0.5, 7, 0.2, 0.6)
+SETTINGS = {TEXT: (0.2, 3), SPATIAL: (0.1, 3), INTERVAL: (0.5, 7, 0.2, 0.6)}
+G, E = "generate_args", "evaluation_parser"  # OmniControl's parsers
 STATS = "dataset/humanml_spatial_norm/%s_raw.npy", "dataset/HumanML3D/%s.npy"
 RUN = "_harness_run_steps"  # a diffusion's attribute: how many steps the case runs
-# kind 'args': generate_args(flags) + create_gaussian_diffusion (1000 steps); 'ddimN' / 'ddimN-eps':
-# SpacedDiffusion(space_timesteps(1000, 'ddimN')), eps: eps prediction and fixed large variance
+RUNS = {}  # type: Dict[Any, Dict[str, Any]]  # a hint case's last run, SPG on / off
+# bad SPG flags per parser, '; '-separated: each must exit 2 naming its first flag
+BAD = {
+    G: "--spg_kernel 4; --spg_stop -0.5; --spg_scale nan; --spg_preset mdm-humanml3d",
+    E: "--spg_start 0.8 --spg_stop 0.3; --spg_kernel 0; --spg_kernel 4.5",
+}
+# A case's extra: kind ('args': generate_args(flags) + create_gaussian_diffusion, 1000 steps;
+# 'ddimN'(-eps): SpacedDiffusion(space_timesteps(1000, 'ddimN')), eps: eps prediction, fixed
+# large variance), lengths; these: steps run (None: all), hint (CMDM, y['hint']), float32 tol
+DEFAULTS = dict(flags="", steps=None, hint=False, cond_mode=None, tol=LOOP_TOL)
 
 
 def _spg(name: str, kind: str, flags: str, lengths, cfg=False, steps=None, **extra):
-    """An SPG case (kind: 'args', 'ddimN', 'ddimN-eps'; steps run, None: all; extra: model, cond_mode, tol)."""
-    extra = dict(kind=kind, flags=flags.split(), lengths=lengths, steps=steps, **extra)
-    return contract.spg(name, *SETTINGS[flags], cfg=cfg, extra=extra)
+    """An SPG case (kind: 'args', 'ddimN', 'ddimN-eps'; steps run, None: all; extra: hint, cond_mode, tol)."""
+    extra.update(kind=kind, flags=flags, lengths=lengths, steps=steps)
+    return contract.spg(name, *SETTINGS[flags], cfg=cfg, extra=dict(DEFAULTS, **extra))
 
 
-BOTH = dict(model="cmdm", cond_mode="both_text_spatial")
-ONLY = dict(model="cmdm", cond_mode="only_spatial")
+BOTH = dict(hint=True, cond_mode="both_text_spatial")
+ONLY = dict(hint=True, cond_mode="only_spatial")
 CASES = [
     _spg("1000 steps +cfg", "args", TEXT, [T], True, tol=LOOP_TOL_1000),
     _spg("50 steps masked interval", "ddim50", INTERVAL, [T, 120]),
@@ -59,7 +70,7 @@ CASES = [
 
 def _cmp(name: str, method: str, kind: str, cfg=False, lengths=(T, 120), **settings):
     """A comparison case on the mock (the reference runs it)."""
-    extra = dict(kind=kind, lengths=list(lengths))
+    extra = dict(DEFAULTS, kind=kind, lengths=list(lengths))
     return methods.Case(name, method, settings, cfg=cfg, extra=extra)
 
 
@@ -71,14 +82,6 @@ COMPARE = [
     _cmp("sg 50 steps eps +cfg", "sg", "ddim50-eps", True, sg_scale=0.3, sg_shift=20),
     _cmp("spg posterior 50 steps +cfg", "spg_posterior", "ddim50", True, **POSTERIOR),
 ]
-DEFAULTS = dict(model="mock", flags=[], steps=None, cond_mode=None, tol=LOOP_TOL)
-
-
-def _x(case, key: str) -> Any:
-    """A field of the case's extra (DEFAULTS when absent; 'hint': the CMDM with a hint)."""
-    if key == "hint":
-        return _x(case, "model") == "cmdm"
-    return case.extra.get(key, DEFAULTS.get(key))
 
 
 def make(tree: str, work: str, role: str) -> contract.Upstream:
@@ -86,60 +89,42 @@ def make(tree: str, work: str, role: str) -> contract.Upstream:
     common.setup(np_float=True)  # OmniControl's quaternion.py uses np.float
     stubs.install(*stubs.missing("scipy"))
     _install_stand_ins(work)
-    from diffusion import gaussian_diffusion as gd
-    from utils.model_util import create_gaussian_diffusion
-
     from spg_motion.adapters.omnicontrol import enable_spg
 
     model = os.path.join(work, "model-" + role)
     path = common.write_args_json(model, "model_humanml3d.pt")
+    old = lambda: common.old_args(path)  # noqa: E731
 
-    def from_args(overrides: Dict[str, Any]):
-        args = common.old_args(path)
-        vars(args).update(overrides)
-        return create_gaussian_diffusion(args)
-
-    def parse(parser, flags):
-        return common.parse(parser, path, flags)
+    def steps(d):
+        """(original timesteps of the case's run (RUN), in run order; 1000)."""
+        return d.timestep_map[::-1][: getattr(d, RUN, None)], d.original_num_steps
 
     return contract.Upstream(
         name="omnicontrol",
         cases=CASES,
         compare=COMPARE,
         diffusion=lambda case, s: _diffusion(case, s, path),
-        adapter=lambda d, case: enable_spg(d, *common.settings_of(case.settings)),
         sample=_sample,
         reference=_reference,
-        float64=common.float64_sampling,
-        calls_per_step=lambda case: 2 if case.cfg else 1,
-        steps=_steps,
         groups=_groups,
         compare_tol=LOOP_TOL_1000,
-        vendored=lambda: common.vendored_row(tree, __import__("spg_core"), gd),
-        from_args=from_args,
         cli=lambda: _cli_rows(work, path),
-        compare_cli=lambda: _compare_cli(work, path, parse)
-        + [_cmdm_text_embed_row()]
-        + methods.reproduce_rows("omnicontrol", parse),
+        compare_cli=lambda: _compare_cli(work, path),
         extra=_extra,
         seed=lambda i: 2000 + i,
+        **dict(contract.guided(tree, enable_spg, old=old), steps=steps),
     )
 
 
 child = contract.child(make)
 
 
-def _steps(d):
-    """(original timesteps of the case's run, in run order; 1000)."""
-    return d.timestep_map[::-1][: getattr(d, RUN, None)], d.original_num_steps
-
-
 def _groups(case):
     """Mock cases: float64 all together, float32 by tolerance; hint cases: none (guide() is not SPG)."""
-    if _x(case, "hint"):
+    if case.extra["hint"]:
         return None
-    tol = _x(case, "tol")
-    names = [c.name for c in CASES if not _x(c, "hint") and _x(c, "tol") == tol]
+    tol = case.extra["tol"]
+    names = [c.name for c in CASES if not c.extra["hint"] and c.extra["tol"] == tol]
     return "no hint, all 3", "no hint (%s)" % ", ".join(names), tol
 
 
@@ -162,19 +147,8 @@ class _CLIP(torch.nn.Module):
         return torch.tensor([(list(map(ord, s)) + [0] * n)[:n] for s in texts])
 
 
-def _stats() -> Dict[str, np.ndarray]:
-    """Deterministic stand-ins for the four normalisation files (float32, right shapes)."""
-    g, f, (raw, hml) = np.random.RandomState(5), np.float32, STATS
-    return {
-        raw % "Mean": (g.randn(66) * 0.3).astype(f),
-        raw % "Std": g.uniform(0.2, 1.0, 66).astype(f),
-        hml % "Mean": (g.randn(NFEATS) * 0.1).astype(f),
-        hml % "Std": g.uniform(0.05, 0.3, NFEATS).astype(f),
-    }
-
-
 def _install_stand_ins(work: str) -> None:
-    """clip and model.rotation2xyz (SMPL files) in sys.modules; the statistics in WORK (the cwd)."""
+    """clip and model.rotation2xyz (SMPL files) in sys.modules; stand-in statistics files in WORK (the cwd)."""
     clip = sys.modules["clip"] = types.ModuleType("clip")
     clip.load = lambda version, device="cpu", jit=False: (_CLIP(), None)
     clip.tokenize = _CLIP.tokenize
@@ -184,7 +158,15 @@ def _install_stand_ins(work: str) -> None:
     r2x.Rotation2xyz = lambda device, dataset: smpl
     if os.path.realpath(os.getcwd()) != os.path.realpath(work):
         raise RuntimeError("the child must run with cwd = WORK, not %s" % os.getcwd())
-    for rel, arr in _stats().items():
+    # the four normalisation files: deterministic, float32, the right shapes
+    g, f, (raw, hml) = np.random.RandomState(5), np.float32, STATS
+    stats = {
+        raw % "Mean": (g.randn(66) * 0.3).astype(f),
+        raw % "Std": g.uniform(0.2, 1.0, 66).astype(f),
+        hml % "Mean": (g.randn(NFEATS) * 0.1).astype(f),
+        hml % "Std": g.uniform(0.05, 0.3, NFEATS).astype(f),
+    }
+    for rel, arr in stats.items():
         os.makedirs(os.path.dirname(os.path.join(work, rel)), exist_ok=True)
         np.save(os.path.join(work, rel), arr)
 
@@ -195,14 +177,15 @@ def _diffusion(case, settings: Optional[Dict[str, Any]], path: str):
     from diffusion.respace import SpacedDiffusion, space_timesteps
     from utils.model_util import create_gaussian_diffusion
 
-    if _x(case, "kind") == "args":
-        flags = [] if settings is None else _x(case, "flags") or methods.flags(settings)
-        d = create_gaussian_diffusion(common.parse("generate_args", path, flags))
+    x = case.extra
+    if x["kind"] == "args":
+        flags = "" if settings is None else x["flags"] or methods.flags(settings)
+        d = create_gaussian_diffusion(common.parse(G, path, flags))
     else:
         kw = {k: v for k, v in (settings or {}).items() if v is not None}
         if kw.get("spg_scale"):
             kw.setdefault("spg_kernel", 3)  # SAG's noise: OmniControl's presets' kernel
-        spacing, _, eps = _x(case, "kind").partition("-")
+        spacing, _, eps = x["kind"].partition("-")
         mean, var = gd.ModelMeanType, gd.ModelVarType
         d = SpacedDiffusion(
             use_timesteps=space_timesteps(1000, spacing),
@@ -212,7 +195,7 @@ def _diffusion(case, settings: Optional[Dict[str, Any]], path: str):
             loss_type=gd.LossType.MSE,
             **kw,
         )
-    setattr(d, RUN, _x(case, "steps"))
+    setattr(d, RUN, x["steps"])
     return d
 
 
@@ -231,17 +214,14 @@ def _cmdm(cond_mode: str):
             if not name.startswith("clip_model."):
                 w = torch.randn(p.shape, generator=g, dtype=torch.float64).float()
                 p.copy_(w / (p.shape[-1] if p.dim() > 1 else 16) ** 0.5)
-    m.log, m.hint_calls, forward = [], [0], type(m).forward
+    m.log, m.hint_calls, forward = [], [], type(m).forward
 
     def logged(x, timesteps, y=None):
         m.log.append((timesteps.detach().clone(), torch.is_grad_enabled(), y))
         return forward(m, x, timesteps, y)
 
-    def hook(*args):
-        m.hint_calls[0] += 1
-
     m.forward = logged
-    m.input_hint_block.register_forward_hook(hook)
+    m.input_hint_block.register_forward_hook(lambda *args: m.hint_calls.append(1))
     m.eval()  # CMDM.train returns None
     return m
 
@@ -250,20 +230,27 @@ def _model(case):
     """(model to sample with, the inner logging model): mock or CMDM, in OmniControl's CFG wrapper if cfg."""
     from model.cfg_sampler import ClassifierFreeSampleModel
 
-    if _x(case, "hint"):
-        inner = _cmdm(_x(case, "cond_mode"))
+    if case.extra["hint"]:
+        inner = _cmdm(case.extra["cond_mode"])
     else:
-        pred = "eps" if _x(case, "kind").endswith("-eps") else "x0"
+        pred = "eps" if case.extra["kind"].endswith("-eps") else "x0"
         inner = common.LoggingMock(NFEATS, pred=pred, layout="bcft", seed=MOCK_SEED)
         inner.cond_mode = "only_text"  # what OmniControl's CFG wrapper accepts
     inner.eval()
     return (ClassifierFreeSampleModel(inner).eval() if case.cfg else inner), inner
 
 
-def _hint(lengths) -> torch.Tensor:
-    """Normalised pelvis-trajectory hints [B, 196, 66] as OmniControl's dataset builds them (0 = no control)."""
-    stats = _stats()
-    mean, std = (torch.from_numpy(stats[STATS[0] % k]) for k in ("Mean", "Std"))
+def _kwargs(case) -> Dict[str, Any]:
+    """model_kwargs as OmniControl's collate builds them: y with mask [B,1,1,T], lengths, text (+ CFG scale, hint [B,T,66]: 0 = no control)."""
+    lengths, spatial = case.extra["lengths"], case.extra["cond_mode"] == "only_spatial"
+    y = dict(mask=make_mask(lengths, T), lengths=torch.tensor(lengths))
+    y["text"] = [""] * len(lengths) if spatial else TEXTS[: len(lengths)]
+    if case.cfg:
+        y["scale"] = torch.ones(len(lengths)) * CFG
+    if not case.extra["hint"]:
+        return {"y": y}
+    # hint: pelvis trajectories, normalised with the statistics files in WORK (the cwd)
+    mean, std = (torch.from_numpy(np.load(STATS[0] % k)) for k in ("Mean", "Std"))
     g = torch.Generator().manual_seed(17)
     hint = torch.zeros(len(lengths), T, 22, 3)
     for b, n in enumerate(lengths):
@@ -273,59 +260,37 @@ def _hint(lengths) -> torch.Tensor:
         frames = torch.arange(n) if b % 2 == 0 else torch.arange(0, n, 25)
         hint[b, frames, 0] = path[frames]
     joints = hint.reshape(len(lengths), T, 66)
-    return (joints - mean) / std * (joints != 0).float()  # uncontrolled joints stay 0
-
-
-def _kwargs(case) -> Dict[str, Any]:
-    """model_kwargs as OmniControl's collate builds them: y with mask [B,1,1,T], lengths, text (+ hint [B,T,66], CFG scale)."""
-    from spg_motion.verify.mocks import make_mask
-
-    lengths = _x(case, "lengths")
-    spatial = _x(case, "cond_mode") == "only_spatial"
-    y = dict(mask=make_mask(lengths, T), lengths=torch.tensor(lengths))
-    y["text"] = [""] * len(lengths) if spatial else TEXTS[: len(lengths)]
-    if _x(case, "hint"):
-        y["hint"] = _hint(lengths)
-    if case.cfg:
-        y["scale"] = torch.ones(len(lengths)) * CFG
+    y["hint"] = (joints - mean) / std * (joints != 0).float()  # uncontrolled: 0
     return {"y": y}
-
-
-RUNS = {}  # type: Dict[Any, Dict[str, Any]]  # a hint case's last run, SPG on / off
 
 
 def _sample(diffusion, case, seed: int):
     """(p_sample_loop's sample [B,263,1,T] (stopped early: + pred_xstart, [2B,...]), the inner log)."""
     model, inner = _model(case)
-    kwargs, guides = _kwargs(case), [0]
-    shape = (len(_x(case, "lengths")), NFEATS, 1, T)
+    kwargs, guides, n = _kwargs(case), [0], case.extra["steps"]
+    shape = (len(case.extra["lengths"]), NFEATS, 1, T)
     kw = dict(clip_denoised=False, model_kwargs=kwargs, progress=False)
     # an instance attribute: the class's guide() runs unchanged inside it
-    with common.count_calls(diffusion, ["guide"] if _x(case, "hint") else [], guides):
+    with common.count_calls(diffusion, ["guide"] if case.extra["hint"] else [], guides):
         torch.manual_seed(seed)
-        if _x(case, "steps") is None:
+        if n is None:
             out = diffusion.p_sample_loop(model, shape, **kw)
-        else:
+        else:  # the first n steps (islice stops before asking for step n + 1)
             loop = diffusion.p_sample_loop_progressive(model, shape, **kw)
-            for i, step in enumerate(loop):
-                if i + 1 == _x(case, "steps"):
-                    break
+            *_, step = itertools.islice(loop, n)
             loop.close()
             out = torch.cat([step["sample"], step["pred_xstart"]])
     out = out.detach().clone()
-    if _x(case, "hint"):
+    if case.extra["hint"]:
         on = getattr(diffusion, "spg_scale", 0) or hasattr(diffusion, "_spg_adapter")
-        ran = _x(case, "steps") or diffusion.num_timesteps
-        run = dict(out=out, guides=guides[0], ran=ran, ctrl=inner.hint_calls[0])
-        RUNS[case.name, bool(on)] = dict(run, log=inner.log)
+        run = dict(out=out, guides=guides[0], ran=n or diffusion.num_timesteps)
+        RUNS[case.name, bool(on)] = dict(run, ctrl=len(inner.hint_calls), log=inner.log)
     return out, inner.log
 
 
 def _reference(case, seed: int, spg_on: bool = True) -> torch.Tensor:
     """spg_motion.verify.reference.sample of a mock case with its method on (or SPG off), float64."""
-    from spg_motion.verify import reference as ref
-
-    betas, tmap, kind = ref.betas_for("cosine", 1000), None, _x(case, "kind")
+    betas, tmap, kind = ref.betas_for("cosine", 1000), None, case.extra["kind"]
     if kind != "args":
         n = int(kind.split("-")[0][len("ddim") :])
         betas, tmap = ref.respace(betas, range(0, 1000, 1000 // n))
@@ -339,7 +304,7 @@ def _reference(case, seed: int, spg_on: bool = True) -> torch.Tensor:
         kw = methods.reference_methods(case, 1000, mask, 3, encode=inner.encode_text)
     eps = kind.endswith("-eps")
     kw.update(var="large" if eps else "small", pred="eps" if eps else "x0")
-    shape = (len(_x(case, "lengths")), NFEATS, 1, T)
+    shape = (len(case.extra["lengths"]), NFEATS, 1, T)
     torch.manual_seed(seed)
     return ref.sample(
         model, shape, betas, tmap, model_kwargs=kwargs, original_num_steps=1000, **kw
@@ -360,7 +325,7 @@ def _hint_err(case, run: Dict[str, Any]) -> int:
 
 def _extra(role: str, saved: Dict[str, Any]) -> List[Row]:
     """Base: the adapter's hint runs into saved. Patched: SPG off's float32 drift, the hint rows."""
-    hinted = [c for c in CASES if _x(c, "hint")]
+    hinted = [c for c in CASES if c.extra["hint"]]
     if role == "base":
         for c in hinted:
             saved["adapter", c.name] = dict(RUNS[c.name, True], log=None)
@@ -379,73 +344,53 @@ def _extra(role: str, saved: Dict[str, Any]) -> List[Row]:
         ("spatial guide() once per step after SPG (patch, adapter, off)", guide),
         ("SPG on changes the sample", changed),
     ]
-    rows = [Row("hint: " + check, len(hinted), err, 0.0) for check, err in rows]
+    rows = [Row("hint: " + k, len(hinted), err, 0.0) for k, err in rows]
     return [Row(check, 1, drift, LOOP_TOL_1000)] + rows
 
 
 def _cli_rows(work: str, path: str) -> List[Row]:
     """Flags through OmniControl's parser_util into create_gaussian_diffusion; bad values; absent = off."""
-    g, e = "generate_args", "evaluation_parser"
     good = [
-        (g, "", (0.0, 5, 0.0, 1.0)),
-        (g, SPATIAL + " --cond_mode only_spatial", (0.1, 3, 0.0, 1.0)),
-        (g, TEXT.split() + ["--text_prompt", ""], (0.2, 3, 0.0, 1.0)),
-        (g, TEXT + " --spg_kernel 5", (0.2, 5, 0.0, 1.0)),
-        (g, SPATIAL + " --spg_scale 0", (0.0, 3, 0.0, 1.0)),
-        (g, INTERVAL, (0.5, 7, 0.2, 0.6)),
-        (e, "", (0.0, 5, 0.0, 1.0)),
-        (e, SPATIAL + " --control_joint 0 --density 100", (0.1, 3, 0.0, 1.0)),
-        (e, "--spg_scale 0.25 --spg_stop 0.5", (0.25, 5, 0.0, 0.5)),
+        (G, "", (0.0, 5, 0.0, 1.0)),
+        (G, SPATIAL + " --cond_mode only_spatial", (0.1, 3, 0.0, 1.0)),
+        (G, TEXT.split() + ["--text_prompt", ""], (0.2, 3, 0.0, 1.0)),
+        (G, TEXT + " --spg_kernel 5", (0.2, 5, 0.0, 1.0)),
+        (G, SPATIAL + " --spg_scale 0", (0.0, 3, 0.0, 1.0)),
+        (G, INTERVAL, (0.5, 7, 0.2, 0.6)),
+        (E, "", (0.0, 5, 0.0, 1.0)),
+        (E, SPATIAL + " --control_joint 0 --density 100", (0.1, 3, 0.0, 1.0)),
+        (E, "--spg_scale 0.25 --spg_stop 0.5", (0.25, 5, 0.0, 0.5)),
     ]
-    bad = [
-        (g, "--spg_kernel 4", "--spg_kernel"),
-        (g, "--spg_stop -0.5", "--spg_stop"),
-        (e, "--spg_start 0.8 --spg_stop 0.3", "--spg_start"),
-        (g, "--spg_scale nan", "--spg_scale"),
-        (e, "--spg_kernel 0", "--spg_kernel"),
-        (e, "--spg_kernel 4.5", "--spg_kernel"),
-        (g, "--spg_preset mdm-humanml3d", "--spg_preset"),
-    ]
+    bad = [(p, f, f.split()[0]) for p, fs in BAD.items() for f in fs.split("; ")]
     absent = common.absent_err(os.path.join(work, "train"), common.old_args(path))
-    check = "absent SPG args (train args, old args.json): off"
-    return common.spg_cli_rows(
-        "flags parse (generate_args, evaluation_parser) and reach the diffusion",
-        good,
-        bad,
-        path,
-        1000,
-        Row(check, 2, absent, 0.0),
-        lambda kw: common.spaced_x0(1000, "ddim4", **kw),
-    )
+    absent = Row("absent SPG args (train args, old args.json): off", 2, absent, 0.0)
+    check = "flags parse (generate_args, evaluation_parser) and reach the diffusion"
+    spaced = lambda kw: common.spaced_x0(1000, "ddim4", **kw)  # noqa: E731
+    return common.spg_cli_rows(check, good, bad, path, 1000, absent, spaced)
 
 
-def _compare_cli(work: str, path: str, parse) -> List[Row]:
-    """ICG / SG / SAG's-noise flags through OmniControl's parsers (generate, evaluation)."""
-    from utils import parser_util
-    from utils.model_util import create_gaussian_diffusion
-
-    g, e, sg = "generate_args", "evaluation_parser", dict(sg_scale=0.3, sg_shift=40)
+def _compare_cli(work: str, path: str) -> List[Row]:
+    """ICG / SG / SAG's-noise flags through OmniControl's parsers, CMDM's text_embed, reproduce."""
+    sg = dict(sg_scale=0.3, sg_shift=40)
     good = [
-        (g, "--icg_scale 0.5", dict(icg_scale=0.5)),
-        (e, "--sg_scale 0.3 --sg_shift 40", sg),
-        (e, TEXT + " --spg_noise posterior", dict(spg_noise="posterior")),
-        (g, "--sg_preset mdm-a2m", sg),
+        (G, "--icg_scale 0.5", dict(icg_scale=0.5)),
+        (E, "--sg_scale 0.3 --sg_shift 40", sg),
+        (E, TEXT + " --spg_noise posterior", dict(spg_noise="posterior")),
+        (G, "--sg_preset mdm-a2m", sg),
     ]
     bad = [
-        (g, TEXT + " --sg_scale 0.3 --sg_shift 4", "--spg_scale and --sg_scale"),
-        (e, "--icg_scale 0.5 --sg_preset mdm-a2m", "--icg_scale and --sg_scale"),
-        (g, "--sg_scale 0.3", "--sg_shift"),
-        (g, "--icg_scale 0.5 --cond_mode only_spatial", "--icg_scale"),
-        (e, "--spg_noise x", "--spg_noise"),
+        (G, TEXT + " --sg_scale 0.3 --sg_shift 4", "--spg_scale and --sg_scale"),
+        (E, "--icg_scale 0.5 --sg_preset mdm-a2m", "--icg_scale and --sg_scale"),
+        (G, "--sg_scale 0.3", "--sg_shift"),
+        (G, "--icg_scale 0.5 --cond_mode only_spatial", "--icg_scale"),
+        (E, "--spg_noise x", "--spg_noise"),
     ]
-    with common.argv(["train", "--save_dir", os.path.join(work, "train-compare")]):
-        absent = [parser_util.train_args(), common.old_args(path)]
-    case = _cmp("k", "icg", "ddim50")
-
-    def kwargs(kw):
-        return _diffusion(case, dict(methods.OFF, **kw), path)
-
-    return methods.cli_rows(good, bad, parse, create_gaussian_diffusion, absent, kwargs)
+    case = COMPARE[0]  # bad kwargs: through its 50-step SpacedDiffusion
+    make = lambda kw: _diffusion(case, dict(methods.OFF, **kw), path)  # noqa: E731
+    parse = lambda parser, flags: common.parse(parser, path, flags)  # noqa: E731
+    rows = common.compare_cli_rows(work, path, good, bad, make=make)
+    rows.append(_cmdm_text_embed_row())
+    return rows + methods.reproduce_rows("omnicontrol", parse)
 
 
 def _cmdm_text_embed_row() -> Row:
@@ -455,13 +400,11 @@ def _cmdm_text_embed_row() -> Row:
     _, inner = _model(CASES[3])
     y = _kwargs(CASES[3])["y"]
     x = torch.randn(2, NFEATS, 1, T, generator=torch.Generator().manual_seed(4))
-    t = torch.tensor([500, 300])
+    t, emb = torch.tensor([500, 300]), inner.encode_text(y["text"])
     with torch.no_grad():
-        plain = inner(x, t, y)
-        own = inner(x, t, dict(y, text_embed=inner.encode_text(y["text"])))
+        plain, own = inner(x, t, y), inner(x, t, dict(y, text_embed=emb))
         torch.manual_seed(0)
-        emb = compare.random_embedding(inner.encode_text(y["text"]))
-        other = inner(x, t, dict(y, text_embed=emb))
+        other = inner(x, t, dict(y, text_embed=compare.random_embedding(emb)))
     err = common.bit_diff(own, plain) + float(torch.equal(other, plain))
     check = "compare: CMDM reads y['text_embed'] (ICG's condition) in both branches"
     return Row(check, 2, err, 0.0)

@@ -1,21 +1,19 @@
-"""PriorMDM's harness file: its loops (plain, DoubleTake, ComMDM, fine-tuned control) for ``contract``.
+"""PriorMDM's harness file: plain, DoubleTake, ComMDM, control loops for ``contract``.
 
-MockDenoiser, 263 features, x0 (as PriorMDM's ``create_gaussian_diffusion`` hard-codes), 50-step
-cosine schedule from ``args.json`` files through PriorMDM's parsers. Plain: ``[4, 263, 1, 196]``,
-lengths 196, 120, 61, 40, text, DDPM / DDIM, ``ClassifierFreeSampleModel``, an interval,
-``cond_fn_with_grad``, an eps and a 1000 -> 50 respaced ``SpacedDiffusion``: whole-loop reference.
-DoubleTake (``double_take_arb_len``, CFG 2.5, 4 intervals; y as ``sample/double_take.py`` and as
-the evaluation's loader build it), ComMDM (``predict_two_person``; a mock reading
-``y['other_motion']``, ``[3, 263, 1, 1 + 40]``; text, and prefix completion unconditioned) and
-fine-tuned control (``InpaintingGaussianDiffusion`` or ``SpacedDiffusion``, PriorMDM's masks, CFG,
-``ModelBlender``) have none: every step is checked against ``reference.spg`` on its own inputs
-(``_StepCheck``, the extra rows). Stand-ins only for clip, smplx (scipy, einops): never called.
+MockDenoiser (263 features, x0 as PriorMDM hard-codes), 50-step cosine ``args.json``
+models through PriorMDM's parsers. Plain ``[4, 263, 1, 196]`` loops (lengths 196, 120,
+61, 40, text; DDPM / DDIM, CFG, an interval, ``cond_fn_with_grad``, eps, 1000 -> 50
+respaced): whole-loop reference. DoubleTake (``double_take_arb_len``, CFG 2.5; y as
+``sample/double_take.py`` and the evaluation's loader build it), ComMDM
+(``predict_two_person``, ``[3, 263, 1, 41]``, a mock reading ``y['other_motion']``;
+text, and prefix unconditioned), fine-tuned control (PriorMDM's masks, CFG,
+``ModelBlender``): every step vs ``reference.spg`` on its inputs (``_step_check``).
+Stand-ins only for clip, smplx (scipy, einops): never called.
 """
 
+import collections
 import contextlib
-import io
 import os
-import sys
 from typing import Any, Dict, List, Optional
 
 import numpy as np
@@ -28,10 +26,9 @@ from spg_motion.verify.upstream import common, contract, methods, stubs
 
 B, NFEATS, STEPS, T, MOCK_SEED = 4, 263, 50, 196, 13
 SHAPE, LENGTHS = (B, NFEATS, 1, T), [196, 120, 61, 40]
-TEXTS = "a person walks forward|a person jumps|a person waves|a person sits down"
-TEXTS = TEXTS.split("|")
+TEXTS = ["a person " + w for w in ("walks forward", "jumps", "waves", "sits down")]
 CFG_SCALE = [2.5, 1.5, 1.0, 4.0]  # per-sample y['scale'] in the plain CFG cases
-# DoubleTake: handshake 10, blend 5 (minimum length 2*10 + 2*5 + 10 = 40), second take skips 20
+# DoubleTake: handshake 10, blend 5 (minimum length 2*10 + 2*5 + 10 = 40); 2nd take: 20
 DT_FLAGS = "--handshake_size 10 --blend_len 5 --skip_steps_double_take 20"
 DT_H, DT_SKIP = 10, 20
 DT_LENGTHS = [60, 50, 45, 55]  # sample/double_take.py: y['mask'] ones [B,1,1,196]
@@ -40,21 +37,28 @@ DT_EVAL = [70, 40, 55, 70]  # ... clamped to DoubleTake's minimum 40 before samp
 # ComMDM: 40 frames after the canonical one; prefix lengths count the canonical frame
 PAIR_B, PAIR_T, PAIR_LENGTHS, PAIR_PREFIX = 3, 40, [41, 33, 41], 11
 PAIR_SHAPE = (PAIR_B, NFEATS, 1, PAIR_T + 1)
-# Errors are max |a - b| / max(1, |b|); whole loops against the float64 reference (50 steps):
-LOOP_TOL = 1e-4  # float32, x0, no CFG
-# float32 with CFG scales up to 4, eps prediction at the first cosine step (x0 up to ~300) or
-# 1000-step betas respaced: rounding amplified, as for MDM (the float64 rows agree to F64_TOL)
-LOOP_TOL_AMPLIFIED = 3e-2
-STEP_F64_TOL = 1e-9  # one step against reference.spg on its own inputs, float64 run
-# float32: one step's rounding, main and weak call, times 1 + 2 * 2.5 under CFG 2.5 (<= 7e-6)
-STEP_TOL = 3e-5
+# Errors: max |a - b| / max(1, |b|). Whole loops vs the float64 reference (50 steps),
+# float32: x0 without CFG; with CFG up to 4, eps at the first cosine step (x0 up to
+# ~300) or 1000 steps respaced, rounding is amplified as for MDM (float64 rows: F64_TOL)
+LOOP_TOL, LOOP_TOL_AMPLIFIED = 1e-4, 3e-2
+# one step vs reference.spg on its own inputs: float64 run; float32 (a step's rounding,
+# main and weak call, times 1 + 2 * 2.5 under CFG 2.5: <= 7e-6)
+STEP_F64_TOL, STEP_TOL = 1e-9, 3e-5
 PRESET, OWN = "--spg_preset mdm-humanml3d", "--spg_scale 0.4 --spg_kernel 3"
 INTERVAL = "--spg_scale 0.5 --spg_kernel 7 --spg_start 0.2 --spg_stop 0.6"
 SETTINGS = {PRESET: (0.3, 5), INTERVAL: (0.5, 7, 0.2, 0.6), OWN: (0.4, 3)}
+# args.json of the models: plain; ComMDM text / prefix; two fine-tuned control
+MODELS = dict(single={}, multi_text=dict(multi_train_mode="text"))
+MODELS["multi_prefix"] = dict(multi_train_mode="prefix")
+MODELS["control"] = dict(inpainting_mask="root_horizontal", filter_noise=True)
+MODELS["control2"] = dict(inpainting_mask="right_foot", filter_noise=True)
+# ComMDM's mode -> its script's parser and model (else generate_args, single)
+PARSERS = dict(text=("generate_multi_args", "multi_text"))
+PARSERS["prefix"] = ("edit_multi_args", "multi_prefix")
 
 
 def _spg(name: str, kind: str, flags: str, cfg=False, grad=False, **x) -> contract.Case:
-    """An SPG case; x: loop, build ('eps' / 'respaced'), eval, mode, mask, blend, filter."""
+    """An SPG case; x: build ('eps', 'respaced'), eval, mode, mask, blend, filter."""
     extra = dict(kind=kind, flags=flags, **x)
     return contract.spg(name, *SETTINGS[flags], cfg=cfg, grad=grad, extra=extra)
 
@@ -88,73 +92,57 @@ COMPARE = [
 
 
 def _x(case, key: str, default: Any = None) -> Any:
-    """A field of the case's extra: kind ('plain'), loop (from the name), build, mode, ..."""
+    """A field of the case's extra: kind ('plain'), loop (from the name), build, ..."""
     defaults = dict(kind="plain", loop="ddim" if "ddim" in case.name else "ddpm")
     return case.extra.get(key, defaults.get(key, default))
 
 
 def make(tree: str, work: str, role: str) -> contract.Upstream:
-    """PriorMDM at tree for the shared rows (stubs; args.json of five 50-step models in work)."""
+    """PriorMDM at tree for the shared rows (stubs; five models' args.json in work)."""
     common.setup(np_float=True)
     stubs.install("clip", "smplx", *stubs.missing("scipy", "einops"))
-    from diffusion import gaussian_diffusion as gd
-
     from spg_motion.adapters.priormdm import enable_spg
 
-    models = _write_models(work, role)
+    base = dict(diffusion_steps=STEPS, noise_schedule="cosine", sigma_small=True)
+    base["batch_size"] = 64  # read by create_gaussian_diffusion
+    models = {}
+    for k, v in MODELS.items():
+        folder = os.path.join(work, "%s-%s" % (k, role))
+        models[k] = common.write_args_json(folder, "model000000000.pt", **base, **v)
 
-    def from_args(overrides: Dict[str, Any]):
-        from utils.model_util import create_gaussian_diffusion
+    def steps(d):  # original timesteps in run order (DoubleTake: its second take again)
+        run = list(d.timestep_map[::-1])
+        again = run[DT_SKIP:] if getattr(d, "_double_take", False) else []
+        return run + again, d.original_num_steps
 
-        args = common.old_args(models["single"])
-        vars(args).update(overrides)
-        return create_gaussian_diffusion(args)
-
-    return contract.Upstream(
+    # two calls a step under CFG (DoubleTake and control always sample with it)
+    calls = lambda case: 1 + int(case.cfg or _x(case, "kind") != "plain")  # noqa: E731
+    guided = contract.guided(
+        tree, enable_spg, old=lambda: common.old_args(models["single"])
+    )
+    up = contract.Upstream(
         name="priormdm",
         cases=CASES,
         compare=COMPARE,
         diffusion=lambda case, s: _diffusion(case, s, models),
-        adapter=lambda d, case: enable_spg(d, *common.settings_of(case.settings)),
         sample=lambda d, case, seed: _sample(d, case, seed, models["single"]),
         reference=_reference,
-        float64=common.float64_sampling,
-        calls_per_step=lambda case: 1 + int(case.cfg or _x(case, "kind") != "plain"),
-        steps=_steps,
         groups=_groups,
         compare_tol=LOOP_TOL_AMPLIFIED,
-        vendored=lambda: common.vendored_row(tree, __import__("spg_core"), gd),
-        from_args=from_args,
         cli=lambda: _cli_rows(work, models),
         compare_cli=lambda: _compare_cli(work, models["single"]),
-        extra=lambda role, saved: _extra(role, saved, models),
+        extra=lambda role, saved: _extra(up, role, saved),
         seed=lambda i: 2000 + i,
+        **dict(guided, calls_per_step=calls, steps=steps),
     )
+    return up
 
 
 child = contract.child(make)
 
 
-def _write_models(work: str, role: str) -> Dict[str, str]:
-    """args.json of 50-step cosine models (plain, ComMDM text / prefix, two control); paths."""
-    base = dict(diffusion_steps=STEPS, noise_schedule="cosine", sigma_small=True)
-    base["batch_size"] = 64  # read by create_gaussian_diffusion
-    kinds = dict(
-        single={},
-        multi_text=dict(multi_train_mode="text"),
-        multi_prefix=dict(multi_train_mode="prefix"),
-        control=dict(inpainting_mask="root_horizontal", filter_noise=True),
-        control2=dict(inpainting_mask="right_foot", filter_noise=True),
-    )
-    out = {}
-    for k, v in kinds.items():
-        folder = os.path.join(work, "%s-%s" % (k, role))
-        out[k] = common.write_args_json(folder, "model000000000.pt", **base, **v)
-    return out
-
-
 def _groups(case):
-    """float64 rows per plain loop; float32: x0 without CFG, or CFG/eps/respaced; others none."""
+    """float64 rows per plain loop; float32: x0 without CFG, or CFG/eps/respaced."""
     if _x(case, "kind") != "plain":
         return None, None, 0.0  # every step against reference.spg instead (extra rows)
     fn = "p_sample_loop" if _x(case, "loop") == "ddpm" else "ddim_sample_loop"
@@ -163,15 +151,8 @@ def _groups(case):
     return fn, "CFG/eps/respaced", LOOP_TOL_AMPLIFIED
 
 
-def _steps(d):
-    """Original timesteps in run order (DoubleTake: its second take again) and their count."""
-    run = list(d.timestep_map[::-1])
-    again = run[DT_SKIP:] if getattr(d, "_double_take", False) else []
-    return run + again, d.original_num_steps
-
-
 def _diffusion(case, settings: Optional[Dict[str, Any]], models: Dict[str, str]):
-    """The case's diffusion: flags through PriorMDM's CLI, or spg_* kwargs of a SpacedDiffusion."""
+    """The case's diffusion: flags through PriorMDM's parsers, or a SpacedDiffusion."""
     from diffusion import gaussian_diffusion as gd
     from diffusion.inpainting_gaussian_diffusion import InpaintingGaussianDiffusion
     from diffusion.respace import SpacedDiffusion
@@ -192,19 +173,14 @@ def _diffusion(case, settings: Optional[Dict[str, Any]], models: Dict[str, str])
         args.filter_noise = _x(case, "filter", True)  # False: as --no_filter_noise
         cls = InpaintingGaussianDiffusion if args.filter_noise else SpacedDiffusion
         return create_gaussian_diffusion(args, cls)
-    parser, model = "generate_args", models["single"]
-    if kind == "pair" and _x(case, "mode") == "text":
-        parser, model = "generate_multi_args", models["multi_text"]
-    elif kind == "pair":
-        parser, model = "edit_multi_args", models["multi_prefix"]
-    d = create_gaussian_diffusion(common.parse(parser, model, flags))
-    if kind == "doubletake":
-        d._double_take = True  # read by _steps only
+    parser, model = PARSERS.get(_x(case, "mode"), ("generate_args", "single"))
+    d = create_gaussian_diffusion(common.parse(parser, models[model], flags))
+    d._double_take = kind == "doubletake"  # read by steps() only
     return d
 
 
 class PairMock(common.LoggingMock):
-    """LoggingMock that also reads the other person's motion, y['other_motion'] (ComMDM's condition)."""
+    """LoggingMock also reading y['other_motion'] [B,263,1,T] (ComMDM's condition)."""
 
     def forward(self, x, timesteps, y=None):
         out = super().forward(x, timesteps, y)
@@ -213,7 +189,7 @@ class PairMock(common.LoggingMock):
 
 
 def _model(case):
-    """(model to sample with, its logging mocks), in PriorMDM's wrappers as its scripts use them."""
+    """(model to sample with, its logging mocks): PriorMDM's wrappers as its scripts."""
     from model.cfg_sampler import ClassifierFreeSampleModel, UnconditionedModel
     from model.model_blending import ModelBlender
 
@@ -223,12 +199,11 @@ def _model(case):
     mock = cls(NFEATS, pred=pred, layout="bcft", seed=MOCK_SEED).eval()
     if case.method != "spg":  # the comparison cases: the text mock
         mock.cond_mode = "text"
-    # ComMDM: the prefix script and eval_multi sample unconditioned; the text script: no CFG
+    # ComMDM: the prefix script and eval_multi sample unconditioned; text: no CFG
     if kind == "pair" and _x(case, "mode") == "prefix":
         return UnconditionedModel(mock), [mock]
-    if _x(
-        case, "blend"
-    ):  # two fine-tuned models, as load_model wraps them (guidance 0)
+    # blend: two fine-tuned models, as load_model wraps them (guidance 0)
+    if _x(case, "blend"):
         mocks = [mock, cls(NFEATS, layout="bcft", seed=MOCK_SEED + 1).eval()]
         return ModelBlender([UnconditionedModel(m) for m in mocks], [0.5, 0.5]), mocks
     cfg = case.cfg or kind in ("doubletake", "control")
@@ -236,12 +211,12 @@ def _model(case):
 
 
 def _gt(seed: int, shape=PAIR_SHAPE) -> torch.Tensor:
-    """A deterministic 'dataset' motion for inpainting (own generator, no global draw)."""
+    """A fixed 'dataset' motion for inpainting (own generator, no global draw)."""
     return torch.randn(shape, generator=torch.Generator().manual_seed(seed))
 
 
 def _kwargs(case) -> Dict[str, Any]:
-    """model_kwargs as PriorMDM's scripts build them (y: mask [B,1,1,T], lengths, text, ...; init)."""
+    """model_kwargs as PriorMDM's scripts build them (y: mask [B,1,1,T], lengths...)."""
     from data_loaders.humanml_utils import get_inpainting_mask
 
     kind, mode = _x(case, "kind"), _x(case, "mode")
@@ -278,7 +253,7 @@ def _kwargs(case) -> Dict[str, Any]:
 
 
 def _sample(d, case, seed: int, model_path: str):
-    """One PriorMDM sampling run of the case: (sample, the call log of all its mocks)."""
+    """One PriorMDM sampling run of the case: (sample, the call log of its mocks)."""
     from utils.sampling_utils import double_take_arb_len
 
     model, mocks = _model(case)
@@ -301,7 +276,7 @@ def _sample(d, case, seed: int, model_path: str):
 
 
 def _reference(case, seed: int) -> torch.Tensor:
-    """spg_motion.verify.reference.sample of a plain case with its method on (float64)."""
+    """reference.sample of a plain case with its method on (float64)."""
     build, mask = _x(case, "build"), make_mask(LENGTHS, T)
     betas, tmap = ref.betas_for("cosine", STEPS), None
     if build == "respaced":
@@ -311,21 +286,19 @@ def _reference(case, seed: int) -> torch.Tensor:
     kw["pred"] = "eps" if build == "eps" else "x0"
     if case.method == "spg":
         s = common.settings_of(case.settings)
-        spg = dict(scale=s[0], kernel=s[1], start=s[2], stop=s[3], dim=-1, mask=mask)
-        kw["spg"] = spg
+        kw["spg"] = dict(scale=s[0], kernel=s[1], start=s[2], stop=s[3], mask=mask)
     else:
-        kw.update(
-            methods.reference_methods(case, STEPS, mask, encode=mocks[0].encode_text)
-        )
+        encode = mocks[0].encode_text
+        kw.update(methods.reference_methods(case, STEPS, mask, encode=encode))
     torch.manual_seed(seed)
     return ref.sample(model, SHAPE, betas, tmap, **kw)
 
 
-# ---------------------------------------------------------------- every step vs reference.spg
+# ---------------------------------------------------------------- every step
 
 
-def _expected_mask(case, x: torch.Tensor) -> torch.Tensor:
-    """The frames SPG must smooth over, from what the case is (not read from y): bool, broadcastable to x."""
+def _smoothed(case, x: torch.Tensor) -> torch.Tensor:
+    """The frames SPG must smooth (from the case, not from y): bool, broadcast to x."""
     b, n, lengths = x.shape[0], x.shape[-1], LENGTHS
     if _x(case, "kind") == "pair":  # frame 0 the canonical pose; prefix: with it
         m = make_mask([n] * b if _x(case, "mode") == "text" else PAIR_LENGTHS, n)
@@ -338,122 +311,110 @@ def _expected_mask(case, x: torch.Tensor) -> torch.Tensor:
     return make_mask(lengths, n)
 
 
-@contextlib.contextmanager
-def _step_check(case, d):
-    """d.p_mean_variance checked, call by call, against reference.spg on the call's inputs (then
-    PriorMDM's inpainting overwrite); yields [max error, calls, inpainted entries != the given
-    motion, inpainting calls, first-take handshake frames not shared, DoubleTake steps].
+def _step_check(up: contract.Upstream, i: int, f64: bool) -> collections.Counter:
+    """CASES[i] sampled (float64 run or not), each p_mean_variance call checked against
+    reference.spg on its inputs (then PriorMDM's inpainting overwrite); counts: max
+    error, calls, inpainted entries != the given motion, inpainting calls, first-take
+    handshakes not shared and their steps.
     """
-    inner, acc = d.p_mean_variance, [0.0, 0, 0, 0, 0, 0]
+    case = CASES[i]
+    d = up.diffusion(case, case.settings)
+    inner, acc = d.p_mean_variance, collections.Counter(err=0.0, calls=0)
     scale, kernel, start, stop = common.settings_of(case.settings)
     abar = np.cumprod(1.0 - np.asarray(ref.betas_for("cosine", STEPS)))
-    # the samplers that keep inpainted features noise-free (the weak call keeps them too)
-    prefix = _x(case, "mode") == "prefix"
-    keeps = _x(case, "filter", True) if _x(case, "kind") == "control" else prefix
-    lengths = DT_EVAL if _x(case, "eval") else DT_LENGTHS
+    kind, lengths = _x(case, "kind"), DT_EVAL if _x(case, "eval") else DT_LENGTHS
+    # samplers keeping inpainted features noise-free (the weak call keeps them too)
+    keeps = _x(case, "mode") == "prefix"
+    keeps = _x(case, "filter", True) if kind == "control" else keeps
 
-    def reference(model, x, t, y) -> torch.Tensor:
-        ti, x64, keep = int(t[0]), x.detach().to(torch.float64), None
-        if keeps and "inpainting_mask" in y:
-            keep = y["inpainting_mask"].to(torch.float64)
+    def pmv(model, x, t, *args, **kwargs):
+        rng, y = torch.get_rng_state(), kwargs["model_kwargs"]["y"]
+        out = inner(model, x, t, *args, **kwargs)
+        after, ti, x64 = torch.get_rng_state(), int(t[0]), x.detach().to(torch.float64)
+        has_mask = "inpainting_mask" in y
+        inpaint = has_mask and "inpainted_motion" in y
+        keep = y["inpainting_mask"].to(torch.float64) if keeps and has_mask else None
 
         def denoise(x_tilde: torch.Tensor) -> torch.Tensor:
             if keep is not None:  # the noise-free features as the main call saw them
                 x_tilde = x_tilde * (1.0 - keep) + x64 * keep
             return model(x_tilde, t, y=y)  # no respacing here: the model sees t
 
+        torch.set_rng_state(rng)  # the reference draws the SPG noise the patch drew
         with torch.no_grad():
-            x0 = model(x64, t, y=y).to(torch.float64)
+            want = model(x64, t, y=y).to(torch.float64)
             if ref.guided_step(STEPS - 1 - ti, STEPS, start, stop):
-                mask = _expected_mask(case, x)
-                x0 = ref.spg(denoise, x0, float(abar[ti]), scale, kernel, -1, mask)
-            if "inpainting_mask" in y and "inpainted_motion" in y:
-                # as PriorMDM computes it: its (soft) mask as float32, 1 - mask in float32
+                ab, mask = float(abar[ti]), _smoothed(case, x)
+                want = ref.spg(denoise, want, ab, scale, kernel, -1, mask)
+            if inpaint:  # as PriorMDM: its (soft) mask as float32, 1 - mask in float32
                 m = torch.ones_like(y["inpainting_mask"], dtype=torch.float)
                 m = m * y["inpainting_mask"]
-                x0 = x0 * (1 - m) + y["inpainted_motion"].to(torch.float64) * m
-        return x0
-
-    def pmv(model, x, t, *args, **kwargs):
-        rng = torch.get_rng_state()
-        out = inner(model, x, t, *args, **kwargs)
-        after, y = torch.get_rng_state(), kwargs["model_kwargs"]["y"]
-        torch.set_rng_state(rng)  # the reference draws the SPG noise the patch drew
-        want = reference(model, x, t, y)
+                want = want * (1 - m) + y["inpainted_motion"].to(torch.float64) * m
         torch.set_rng_state(after)
-        acc[0], acc[1] = (
-            max(acc[0], common.rel_err(out["pred_xstart"], want)),
-            acc[1] + 1,
-        )
-        if "inpainting_mask" in y and "inpainted_motion" in y:
+        acc["err"] = max(acc["err"], common.rel_err(out["pred_xstart"], want))
+        acc["calls"] += 1
+        if inpaint:
             hard = (torch.ones_like(x) * y["inpainting_mask"]) == 1
             got = out["pred_xstart"][hard]
-            acc[2] += int((got != y["inpainted_motion"][hard]).sum())
-            acc[3] += 1
-        first_take = _x(case, "kind") == "doubletake" and len(x) == len(lengths)
-        if first_take and int(t[0]) != STEPS - 1:  # after its first step: shared
-            for i in range(1, len(lengths)):
-                a = x[i - 1, :, :, lengths[i - 1] - DT_H : lengths[i - 1]]
-                acc[4] += int(not torch.equal(a, x[i, :, :, :DT_H]))
-            acc[5] += 1
+            acc["overwritten"] += int((got != y["inpainted_motion"][hard]).sum())
+            acc["inpaints"] += 1
+        if kind == "doubletake" and len(x) == len(lengths) and ti != STEPS - 1:
+            for j in range(1, len(lengths)):  # the first take after its first step
+                a = x[j - 1, :, :, lengths[j - 1] - DT_H : lengths[j - 1]]
+                acc["unshared"] += int(not torch.equal(a, x[j, :, :, :DT_H]))
+            acc["handshake steps"] += 1
         return out
 
     d.p_mean_variance = pmv
-    try:
-        yield acc
-    finally:
-        del d.p_mean_variance
+    with common.float64_sampling() if f64 else contextlib.nullcontext():
+        up.sample(d, case, up.seed(i))
+    return acc
 
 
-def _extra(role: str, saved: Dict[str, Any], models: Dict[str, str]) -> List[Row]:
-    """Base: host reads of MORE_HOST_READS; patched: those, and every step of the other loops."""
-    from spg_motion.adapters.priormdm import enable_spg
+def _extra(up: contract.Upstream, role: str, saved: Dict[str, Any]) -> List[Row]:
+    """Base: host reads of MORE_HOST_READS; patched: those, and every non-plain step."""
 
-    def run(i: int, how: str = "on"):  # how: on (patched), off, adapter
-        case = CASES[i]
-        d = _diffusion(case, case.settings if how == "on" else None, models)
-        if how == "adapter":
-            enable_spg(d, *common.settings_of(case.settings))
-        return lambda: _sample(d, case, 2000 + i, models["single"])
+    def reads(how: str) -> int:  # how: on (patched), off, adapter
+        n = 0
+        for i in MORE_HOST_READS:
+            case = CASES[i]
+            d = up.diffusion(case, case.settings if how == "on" else None)
+            d = up.adapter(d, case) if how == "adapter" else d
+            n += up.host_reads(lambda: up.sample(d, case, up.seed(i)))
+        return n
 
-    reads = lambda how: sum(common.host_reads(run(i, how)) for i in MORE_HOST_READS)
     if role == "base":
         saved["more_host_reads"] = reads("off"), reads("adapter")
         return []
-    steps = {True: [0, 0.0], False: [0, 0.0]}  # float64 run or not: cases, max error
-    counts = [0] * 5  # overwrite mismatches, calls, cases; handshake mismatches, steps
+    e64, e32, n = [], [], collections.Counter()  # float64 runs, float32 runs; sums
     for i, case in enumerate(CASES):
-        if _x(case, "kind") == "plain":
-            continue
-        for f64 in (True, False):
-            d = _diffusion(case, case.settings, models)
-            with _step_check(case, d) as acc:
-                with common.float64_sampling() if f64 else contextlib.nullcontext():
-                    _sample(d, case, 2000 + i, models["single"])
-            err = max(steps[f64][1], acc[0]) if acc[1] else float("nan")
-            steps[f64] = [steps[f64][0] + 1, err]
-            counts = [c + a for c, a in zip(counts, acc[2:4] + [0] + acc[4:])]
-        counts[2] += int(acc[3] > 0)
+        for f64 in (True, False) if _x(case, "kind") != "plain" else ():
+            acc = _step_check(up, i, f64)
+            (e64 if f64 else e32).append(acc["err"] if acc["calls"] else float("nan"))
+            n.update(acc)
+            n["inpainted cases"] += int(not f64 and acc["inpaints"] > 0)
     (off, ad), on, nan = saved["more_host_reads"], reads("on"), float("nan")
-    what = (
-        "DoubleTake/two-person/control prediction == reference.spg on the step's inputs"
-    )
+    over = float(n["overwritten"]) if n["inpaints"] else nan
+    unshared = float(n["unshared"]) if n["handshake steps"] else nan
+    step = "SPG on, every step (%s): DoubleTake/two-person/control prediction == "
+    step += "reference.spg on the step's inputs"
     ow = "SPG on: inpainting overwrites after SPG (inpainted features == given motion)"
     hs = "SPG on: DoubleTake handshakes still shared by neighbouring intervals"
     hr = "SPG on, default interval: no extra host read (patch, adapter), "
     hr += "DoubleTake/two-person/control"
     return [
-        Row("SPG on, every step (float64 run): " + what, *steps[True], STEP_F64_TOL),
-        Row("SPG on, every step (float32): " + what, *steps[False], STEP_TOL),
-        Row(ow, counts[2], float(counts[0]) if counts[1] else nan, 0.0),
-        Row(hs, 2, float(counts[3]) if counts[4] else nan, 0.0),
+        Row(step % "float64 run", len(e64), common.worst(*e64), STEP_F64_TOL),
+        Row(step % "float32", len(e32), common.worst(*e32), STEP_TOL),
+        Row(ow, n["inpainted cases"], over, 0.0),
+        Row(hs, 2, unshared, 0.0),
         Row(hr, 2 * len(MORE_HOST_READS), abs(on - off) + abs(ad - off), 0.0),
     ]
 
 
 # ---------------------------------------------------------------- CLI
 
-# parser | model(s) | SPG flags | settings of the args and of every diffusion made from them
+DT_EVAL_FLAGS = PRESET + " --num_unfoldings 2 --eval_on transition"
+# parser | model(s) | SPG flags | settings of the args and of every diffusion of them
 GOOD = """
 generate_args | single | | 0 5 0 1
 generate_args | single | --spg_preset mdm-humanml3d %s | 0.3 5 0 1
@@ -465,11 +426,11 @@ edit_inpainting_args | control,control2 | --spg_scale 0.4 --spg_kernel 3 | 0.4 3
 edit_args | single | --spg_scale 0.2 | 0.2 5 0 1
 edit_double_take_args | single | --spg_preset mdm-humanml3d | 0.3 5 0 1
 evaluation_double_take_parser | single | | 0 5 0 1
-evaluation_double_take_parser | single | %s --num_unfoldings 2 --eval_on transition | 0.3 5 0 1
+evaluation_double_take_parser | single | %s | 0.3 5 0 1
 evaluation_multi_parser | multi_prefix | --spg_scale 0.25 --spg_stop 0.5 | 0.25 5 0 0.5
 evaluation_inpainting_parser | control | %s | 0.5 7 0.2 0.6
 evaluation_parser | single | --spg_preset mdm-humanml3d | 0.3 5 0 1
-""" % (DT_FLAGS, INTERVAL, PRESET, INTERVAL)
+""" % (DT_FLAGS, INTERVAL, DT_EVAL_FLAGS, INTERVAL)
 # parser | model | flags | the flag the parser error names
 BAD = """
 generate_args | single | --spg_kernel 4 | --spg_kernel
@@ -485,70 +446,53 @@ evaluation_inpainting_parser | control | --spg_scale inf | --spg_scale
 NAMES = [("", ""), (PRESET, "_spg0.3_k5"), (INTERVAL, "_spg0.5_k7_from0.2_to0.6")]
 
 
-def _table(text: str) -> List[List[str]]:
-    """The rows of a table string, fields split at '|'."""
-    return [[f.strip() for f in line.split("|")] for line in text.strip().splitlines()]
-
-
-def _good_err(models: Dict[str, str]) -> int:
-    """GOOD rows whose args (each model's, for the inpainting parsers) or diffusions differ."""
-    from diffusion.inpainting_gaussian_diffusion import InpaintingGaussianDiffusion
-    from utils.model_util import create_gaussian_diffusion
-
-    bad = 0
-    for parser, names, flags, want in _table(GOOD):
-        want = tuple(float(v) for v in want.split())
-        paths = ",".join(models[m] for m in names.split(","))
-        try:
-            got = common.parse(parser, paths, flags)
-            cls = [InpaintingGaussianDiffusion] if isinstance(got, list) else []
-            got = got if cls else [got]
-            ok = len(got) == names.count(",") + 1
-            for args in got:
-                d = create_gaussian_diffusion(args, *cls)
-                ok = ok and common.settings_of(args) == common.settings_of(d) == want
-                ok = ok and d.num_timesteps == STEPS
-        except BaseException as e:  # SystemExit too
-            sys.stderr.write("%s %s: %r\n" % (parser, flags, e))
-            ok = False
-        if not ok:
-            sys.stderr.write("flags %s %s did not give %s\n" % (parser, flags, want))
-        bad += int(not ok)
-    return bad
-
-
 def _cli_rows(work: str, models: Dict[str, str]) -> List[Row]:
-    """Flags through PriorMDM's parser_util into create_gaussian_diffusion; bad values; absent = off; names."""
+    """Flags through parser_util to create_gaussian_diffusion; bad; absent; names."""
+    from diffusion.inpainting_gaussian_diffusion import InpaintingGaussianDiffusion
     from utils import parser_util
     from utils.model_util import create_gaussian_diffusion
 
-    single, bad = models["single"], _table(BAD)
-    bad_err = sum(common.bad_flags_err([(p, f, n)], models[m]) for p, m, f, n in bad)
-    absent = [
-        common.old_args(single)
-    ]  # and PriorMDM's training args (plain, control, ComMDM)
-    for i, fn in enumerate(["train_args", "train_inpainting_args", "train_multi_args"]):
-        argv = ["train", "--save_dir", os.path.join(work, "train%d" % (i + 1))]
-        with common.argv(argv + ["--pretrained_path", single] * (i == 2)):
-            with contextlib.redirect_stdout(io.StringIO()):
-                absent.append(getattr(parser_util, fn)())
-    off = [
-        common.settings_of(create_gaussian_diffusion(a)) != common.OFF for a in absent
-    ]
+    def table(text: str):  # (parser, (model paths, flags), last field, models)
+        for line in text.strip().splitlines():
+            p, m, f, last = [s.strip() for s in line.split("|")]
+            paths = ",".join(models[k] for k in m.split(","))
+            yield p, (paths, f), last, m.count(",") + 1
+
+    def good(args, want) -> bool:  # the inpainting parsers: a list, one args per model
+        cls = [InpaintingGaussianDiffusion] if isinstance(args, list) else []
+        args = args if cls else [args]
+        ok = len(args) == want[1]
+        for a in args:
+            d = create_gaussian_diffusion(a, *cls)
+            ok = ok and common.settings_of(a) == common.settings_of(d) == want[0]
+            ok = ok and d.num_timesteps == STEPS
+        return ok
+
+    parse = lambda p, model_flags: common.parse(p, *model_flags)  # noqa: E731
+    cases = [(p, mf, (tuple(map(float, w.split())), n)) for p, mf, w, n in table(GOOD)]
+    good_err = common.flags_err(cases, parse, good)
+    bad_err = common.bad_flags_err([c[:3] for c in table(BAD)], parse)
+    # old args.json and PriorMDM's training args: plain, control, ComMDM
+    single, train = models["single"], os.path.join(work, "train")
+    absent = common.absent_err(train + "1", common.old_args(single))
+    for i, fn in ((2, "train_inpainting_args"), (3, "train_multi_args")):
+        argv = ["train", "--save_dir", train + str(i)]
+        with common.argv(argv + ["--pretrained_path", single] * (i == 3)):
+            args = getattr(parser_util, fn)()
+        absent += common.settings_of(create_gaussian_diffusion(args)) != common.OFF
     make = lambda kw: common.spaced_x0(STEPS, [STEPS], **kw)  # noqa: E731
-    name_err = int(parser_util.spg_name(absent[0]) != "")
+    name_err = int(parser_util.spg_name(common.old_args(single)) != "")
     for flags, want in NAMES:
         args = common.parse("evaluation_double_take_parser", single, flags)
         name_err += int(parser_util.spg_name(args) != want)
-    parse = "flags parse (generate, two-person, inpainting, edit, evaluation parsers)"
-    absent_check = (
-        "absent SPG args (train, train_inpainting, train_multi args, old args.json)"
-    )
+    parsers = "flags parse (generate, two-person, inpainting, edit, evaluation parsers)"
+    absent_check = "absent SPG args (train, train_inpainting, train_multi args, "
+    absent_check += "old args.json): off"
     kw_check = "bad spg_* kwargs: ValueError naming the argument"
     return [
-        Row(parse + " and reach the diffusion", 14, _good_err(models), 0.0),
-        Row("bad SPG flags: parser error naming the flag", len(bad), bad_err, 0.0),
-        Row(absent_check + ": off", len(absent), sum(off), 0.0),
+        Row(parsers + " and reach the diffusion", 14, good_err, 0.0),
+        Row("bad SPG flags: parser error naming the flag", 9, bad_err, 0.0),
+        Row(absent_check, 4, absent, 0.0),
         Row(kw_check, 4, common.value_error_err(make, common.BAD_KWARGS), 0.0),
         Row("output/log names carry the settings (spg_name)", 4, name_err, 0.0),
     ]
@@ -556,9 +500,6 @@ def _cli_rows(work: str, models: Dict[str, str]) -> List[Row]:
 
 def _compare_cli(work: str, model: str) -> List[Row]:
     """ICG / SG / SAG's-noise flags through PriorMDM's parsers."""
-    from utils import parser_util
-    from utils.model_util import create_gaussian_diffusion
-
     g, sg = "generate_args", dict(sg_scale=0.3, sg_shift=40)
     good = [
         (g, "--icg_scale 0.5", dict(icg_scale=0.5)),
@@ -572,14 +513,4 @@ def _compare_cli(work: str, model: str) -> List[Row]:
         (g, "--sg_scale 0.3", "--sg_shift"),
         (g, "--spg_noise pink", "--spg_noise"),
     ]
-    with common.argv(["train", "--save_dir", os.path.join(work, "train-compare")]):
-        train = parser_util.train_args()
-    parse = lambda parser, flags: common.parse(parser, model, flags)  # noqa: E731
-    return methods.cli_rows(
-        good,
-        bad,
-        parse,
-        create_gaussian_diffusion,
-        [train, common.old_args(model)],
-        lambda kw: common.spaced_x0(STEPS, [STEPS], **kw),
-    )
+    return common.compare_cli_rows(work, model, good, bad)  # 50 steps: STEPS
