@@ -134,12 +134,11 @@ def make(tree: str, work: str, role: str) -> contract.Upstream:
         reference=_reference,
         groups=_groups,
         compare_tol=LOOP_TOL_AMPLIFIED,
-        from_args=gdconfig.from_args(paths["ddim"]),
         cli=lambda: _cli_rows(work, paths),
         compare_cli=lambda: gdconfig.compare_cli_rows(work, paths["model"], good, bad),
         extra=lambda role, saved: _extra(role, saved, on),
         seed=lambda i: 3000 + i,
-        **contract.guided(tree, enable_spg),
+        **contract.guided(tree, enable_spg, old=gdconfig.old_of(paths["ddim"])),
     )
 
 

@@ -71,17 +71,9 @@ def plain(spacing, settings: Settings = None):
     return diffusion(dict(spacing=spacing), settings, False)
 
 
-def from_args(path: str) -> Callable[[Dict[str, Any]], Any]:
-    """contract.Upstream.from_args: the diffusion of the old args of the model at path, overridden."""
-
-    def make(overrides: Dict[str, Any]):
-        from utils.model_util import create_gaussian_diffusion
-
-        args = old_args(common.parse("generate_args", path, []))
-        vars(args).update(overrides)
-        return create_gaussian_diffusion(args)
-
-    return make
+def old_of(path: str) -> Callable[[], argparse.Namespace]:
+    """contract.guided's old: a fresh old run's args of the model at path (old_args)."""
+    return lambda: old_args(common.parse("generate_args", path, []))
 
 
 def role_spg(role: str, make: Callable, enable_spg: Callable) -> Callable[[Any], Any]:
@@ -193,7 +185,7 @@ def step_err(d, shape, fresh, fp16: bool, want: Callable, also=None) -> float:
             out = d.p_mean_variance(model, x, ts, clip_denoised=False, model_kwargs=kw)
         torch.manual_seed(50 + k)
         x0, weight = want(i, t, x, kw)
-        err = max(err, common.rel_err(out["pred_xstart"], x0) * weight)
+        err = common.worst(err, common.rel_err(out["pred_xstart"], x0) * weight)
         if also is not None:
             also(k, i, t, x, kw, out["pred_xstart"], x0)
     return err
@@ -231,10 +223,11 @@ def reference(case, seed, model, encode, shape, kwargs, pred, on=True) -> torch.
         return ref.sample(model, shape, betas, tmap, original_num_steps=STEPS, **kw)
 
 
-def row(check: str, errs: Sequence[float], tol=0.0, n=None, agg=max) -> Row:
-    """Row(check, n (default: one per error), agg of the errors (NaN if none), tol)."""
+def row(check: str, errs: Sequence[float], tol=0.0, n=None, agg=None) -> Row:
+    """Row(check, n (default: one per error), agg of the errors (default common.worst; NaN if
+    none), tol)."""
     errs = [float(e) for e in errs]
-    err = agg(errs) if errs else float("nan")
+    err = (agg or (lambda e: common.worst(*e)))(errs) if errs else float("nan")
     return Row(check, len(errs) if n is None else n, err, tol)
 
 
@@ -313,7 +306,7 @@ def cli_rows(work, train, m, ddim, bad, names, name_parsers, mean_type=None):
             if got != want:
                 sys.stderr.write("spg_name(%s) = %r, want %r\n" % (flags, got, want))
             name_err += int(got != want)
-    old = old_args(common.parse("generate_args", m, []))
+    old = old_of(m)()
     absent = common.absent_err(os.path.join(work, train), old)
     check = "checks use create_gaussian_diffusion's schedules (1000 steps, ddim100)"
     rows = [Row(check, 2, sched, 0.0)]
@@ -327,14 +320,7 @@ def cli_rows(work, train, m, ddim, bad, names, name_parsers, mean_type=None):
 
 
 def compare_cli_rows(work, m, good, bad) -> List[Row]:
-    """methods.cli_rows through the tree's parsers on the model at m: absent = train args and m's
-    old args, bad kwargs through plain([50], settings)."""
-    from utils import parser_util
-    from utils.model_util import create_gaussian_diffusion as create
-
-    with common.argv(["train", "--save_dir", os.path.join(work, "train-compare")]):
-        train = parser_util.train_args()
-    old = old_args(common.parse("generate_args", m, []))
-    parse = lambda parser, flags: common.parse(parser, m, flags)  # noqa: E731
+    """common.compare_cli_rows on the model at m: absent = train args and m's old args (old_of),
+    bad kwargs through plain([50], settings)."""
     kwargs = lambda kw: plain([50], dict(methods.OFF, **kw))  # noqa: E731
-    return methods.cli_rows(good, bad, parse, create, [train, old], kwargs)
+    return common.compare_cli_rows(work, m, good, bad, old=old_of(m)(), make=kwargs)

@@ -122,12 +122,11 @@ def make(tree: str, work: str, role: str) -> contract.Upstream:
         reference=_reference,
         groups=_groups,
         compare_tol=LOOP_TOL,
-        from_args=gdconfig.from_args(paths["ddim"]),
         cli=lambda: _cli_rows(work, paths),
         compare_cli=compare_cli,
         extra=lambda role, saved: _extra(role, saved, on, work, paths),
         seed=lambda i: 2000 + i,
-        **contract.guided(tree, enable_spg),
+        **contract.guided(tree, enable_spg, old=gdconfig.old_of(paths["ddim"])),
     )
 
 
@@ -303,7 +302,7 @@ def _rows(base: Dict[str, Any], got: Dict[str, Dict[str, Any]]) -> List[Row]:
     rows = []
     for eps, what in STEP_KINDS.items():
         names = [c.name for c in CASES if c.extra["eps"] == eps and not c.extra["half"]]
-        errs = [max(got["step"][n], base["step"][n]) for n in names]
+        errs = [common.worst(got["step"][n], base["step"][n]) for n in names]
         rows.append(row(CHECKS["step"] % what, errs, STEP_TOL, n=12 * len(names)))
     grad = [r["grad"][n] for r in (got, base) for n in GRAD_CASES]
     logs = [(c, r["flags"].get(c.name, [])) for c in CASES for r in (got, base)]
@@ -540,7 +539,7 @@ def _entry_rows(work: str, paths: Dict[str, str], base: Dict[Any, Any]) -> List[
     for key, check in ENTRY_CHECKS.items():
         kind = key.split()[1]
         tol = LOOP_TOL if kind == "ref" else 0.0
-        agg = sum if kind in ("settings", "flat") else max
+        agg = sum if kind in ("settings", "flat") else None
         check = check % LOOP_TOL if kind == "flat" else check
         rows.append(row(check, err.get(key, []), tol, agg=agg))
     return rows
