@@ -32,6 +32,7 @@ __all__ = ["PINS", "UpstreamError", "run", "check_checkout", "prepare", "patch_f
 __all__ += ["core_path"]
 
 PREFIX = "SPGROW "
+_PIPE = dict(stdout=subprocess.PIPE, stderr=subprocess.PIPE, universal_newlines=True)
 ROLES = ("base", "patched", "compare")
 
 
@@ -42,14 +43,8 @@ class UpstreamError(Exception):
 def _git(args: Sequence[str], cwd: str, env: Optional[Dict[str, str]] = None):
     """Run git (read-only use of the user's tree); returns the CompletedProcess."""
     try:
-        return subprocess.run(
-            ["git", "-c", "safe.directory=*"] + list(args),
-            cwd=cwd,
-            env=env,
-            stdout=subprocess.PIPE,
-            stderr=subprocess.PIPE,
-            universal_newlines=True,
-        )
+        cmd = ["git", "-c", "safe.directory=*"] + list(args)
+        return subprocess.run(cmd, cwd=cwd, env=env, **_PIPE)
     except OSError as e:
         raise UpstreamError("cannot run git: %s" % e)
 
@@ -148,9 +143,7 @@ def prepare(name: str, path: str, dest: str) -> Tuple[str, str, Optional[str]]:
     return base, patched, _apply(name, patched)
 
 
-def prepare_compare(
-    name: str, patched: str, dest: str
-) -> Tuple[Optional[str], Optional[str]]:
+def prepare_compare(name: str, patched: str, dest: str) -> Tuple[Optional[str], ...]:
     """A copy of the patched tree with the comparison patch on top: (tree or None without one, error or None)."""
     patch = compare_patch_file(name)
     if not os.path.isfile(patch):
@@ -172,25 +165,16 @@ def _parse(stdout: str) -> List[Row]:
     return rows
 
 
-def run_child(
-    name: str,
-    role: str,
-    tree: str,
-    work: str,
-    python: Optional[str] = None,
-    timeout: float = 3600.0,
-) -> List[Row]:
+def run_child(name, role, tree, work, python=None, timeout=3600.0) -> List[Row]:
     """Run the child for one role in its own process; its rows, plus a failing row if it exited non-zero."""
     py = python or sys.executable
     env = dict(os.environ)
-    env["PYTHONPATH"] = os.pathsep.join(
-        [tree, ROOT] + ([env["PYTHONPATH"]] if env.get("PYTHONPATH") else [])
-    )
+    paths = [tree, ROOT] + ([env["PYTHONPATH"]] if env.get("PYTHONPATH") else [])
+    env["PYTHONPATH"] = os.pathsep.join(paths)
     env.setdefault("PYTHONHASHSEED", "0")
     cmd = [py, "-m", "spg_motion.verify.upstream._child", name, role, tree, work]
-    pipe = dict(stdout=subprocess.PIPE, stderr=subprocess.PIPE, universal_newlines=True)
     try:
-        p = subprocess.run(cmd, cwd=work, env=env, timeout=timeout, **pipe)
+        p = subprocess.run(cmd, cwd=work, env=env, timeout=timeout, **_PIPE)
         rc, out, err = p.returncode, p.stdout, p.stderr
     except subprocess.TimeoutExpired as e:
         rc, out, err = -1, _text(e.stdout), _text(e.stderr) + "\ntimed out"
@@ -209,14 +193,7 @@ def _text(b) -> str:
     return b.decode("utf-8", "replace") if isinstance(b, bytes) else b
 
 
-def run(
-    name: str,
-    path: str,
-    python: Optional[str] = None,
-    *,
-    keep: Optional[str] = None,
-    timeout: float = 3600.0,
-) -> List[Row]:
+def run(name: str, path: str, python=None, *, keep=None, timeout=3600.0) -> List[Row]:
     """Verify the patch and SPG on the checkout at path (never modified) in child processes; the table rows.
 
     python: interpreter for the children (default: this one). keep: a directory to keep the

@@ -16,6 +16,7 @@ import sys
 import warnings
 from typing import Any, Callable, Dict, Iterable, List, Optional, Sequence
 from typing import Tuple
+from unittest import mock
 
 import torch
 
@@ -106,12 +107,23 @@ def count_host_reads(counter: List[int]):
     return count_calls(torch.Tensor, HOST_READS, counter)
 
 
-def host_reads(fn: Callable[[], Any]) -> int:
-    """How many host reads of tensor values fn() makes."""
-    reads = [0]
-    with count_host_reads(reads):
-        fn()
-    return reads[0]
+def host_reads(fn: Callable[[], Any], outside: Optional[type] = None) -> int:
+    """How many host reads of tensor values fn() makes (outside: not inside calls of that class,
+    e.g. a network that reads its lengths)."""
+    reads, inside = [0], [0]
+
+    def call(self, *args, **kwargs):
+        with count_host_reads(inside):
+            return torch.nn.Module.__call__(self, *args, **kwargs)
+
+    with contextlib.ExitStack() as stack:
+        if outside is not None:
+            stack.enter_context(
+                mock.patch.object(outside, "__call__", call, create=True)
+            )
+        with count_host_reads(reads):
+            fn()
+    return reads[0] - inside[0]
 
 
 def host_read_row(reads: int, base: Dict[str, Any]) -> Row:
@@ -139,9 +151,7 @@ class LoggingMock(MockDenoiser):
         return super().forward(x, timesteps, y)
 
 
-def expected_calls(
-    diffusion, start: float, stop: float, per_step: int, spg_on: bool, run=None
-) -> Dict[int, int]:
+def expected_calls(diffusion, start, stop, per_step: int, spg_on: bool, run=None):
     """Model calls per original timestep of the first run steps: per_step, twice that on guided steps."""
     from spg_motion.verify import reference as ref
 
@@ -162,9 +172,7 @@ def calls_err(steps: Iterable[int], want: Dict[int, int]) -> int:
     return sum(abs(seen.get(t, 0) - want.get(t, 0)) for t in set(seen) | set(want))
 
 
-def no_grad_err(
-    log: Iterable[Tuple[int, bool]], want: Dict[int, int], k: int = 1
-) -> int:
+def no_grad_err(log: Iterable[Tuple[int, bool]], want: Dict[int, int], k=1) -> int:
     """Timesteps whose calls (timestep, grad) are not k main calls with grad then the weak ones without."""
     by_t = {}  # type: Dict[int, List[bool]]
     for ts, g in log:
@@ -228,14 +236,9 @@ def vendored_row(tree: str, spg_core, upstream=None) -> Row:
 
 @contextlib.contextmanager
 def float64_sampling(module: str = "diffusion.gaussian_diffusion"):
-    """Run guided-diffusion sampling in float64 with the same random numbers (float32 draws, widened).
-
-    The sampler pins float32 in two places: ``_extract_into_tensor`` casts its coefficients
-    with ``.float()``, and ``torch.randn`` / ``randn_like`` draw in the sample's dtype. Inside
-    the block the first keeps float64 (the same function without the cast), the draws are made
-    in float32 and widened (as spg_motion.verify.reference draws them), and the default dtype is float64
-    (x_T). Draws with an explicit generator (the mock's weights) are left alone. module: the
-    tree's guided-diffusion module (MotionDiffuse: ``models.gaussian_diffusion``).
+    """Guided-diffusion sampling in float64 with the same random numbers (float32 draws, widened,
+    as the reference draws them): ``_extract_into_tensor`` without its ``.float()``, float64 by
+    default (x_T); draws with a generator (mock weights) untouched. module: the tree's.
     """
     gd = importlib.import_module(module)
 
@@ -338,9 +341,7 @@ def old_args(model_path: str) -> argparse.Namespace:
         return argparse.Namespace(**json.load(f))
 
 
-def flags_err(
-    cases: Sequence[Tuple[str, Any, Any]], parse: Callable, ok: Callable
-) -> int:
+def flags_err(cases: Sequence[Tuple[str, Any, Any]], parse, ok: Callable) -> int:
     """(parser, flags, want) cases where ok(parse(parser, flags), want) is false or raises (exit too)."""
     bad = 0
     for parser, flags, want in cases:
@@ -355,9 +356,7 @@ def flags_err(
     return bad
 
 
-def good_flags_err(
-    good: Sequence[Tuple[str, Any, Tuple[Any, ...]]], model_path: str, steps: int
-) -> int:
+def good_flags_err(good: Sequence[Tuple[str, Any, Any]], model_path: str, steps: int):
     """(parser, flags, settings) cases whose args or create_gaussian_diffusion(args) differ (or steps do)."""
     from utils.model_util import create_gaussian_diffusion
 
@@ -398,15 +397,10 @@ def absent_err(save_dir: str, old: Optional[argparse.Namespace]) -> int:
 
     with argv(["train", "--save_dir", save_dir]):
         train = parser_util.train_args()
-    return sum(
-        int(settings_of(create_gaussian_diffusion(args)) != OFF)
-        for args in (train, old)
-    )
+    return sum(settings_of(create_gaussian_diffusion(a)) != OFF for a in (train, old))
 
 
-def value_error_err(
-    make: Callable[[Any], Any], cases: Sequence[Tuple[Any, str]]
-) -> int:
+def value_error_err(make: Callable[[Any], Any], cases: Sequence[Tuple[Any, str]]):
     """(arg, name) cases where make(arg) does not raise a ValueError naming name."""
     n = 0
     for arg, name in cases:
@@ -427,15 +421,7 @@ BAD_KWARGS = [
 ]
 
 
-def spg_cli_rows(
-    check: str,
-    good: Sequence[Tuple[str, Any, Tuple[Any, ...]]],
-    bad: Sequence[Tuple[str, Any, str]],
-    model_path: str,
-    steps: int,
-    absent: Optional[Row],
-    make: Callable[[Any], Any],
-) -> List[Row]:
+def spg_cli_rows(check, good, bad, model_path, steps, absent, make) -> List[Row]:
     """SPG's CLI rows of an MDM-style parser_util: good (parser, flags, settings) reach args and the
     diffusion (row named check); bad exit 2 naming the flag; absent (the upstream's row, or None);
     make(kwargs) raises a ValueError naming each of BAD_KWARGS."""
@@ -448,14 +434,8 @@ def spg_cli_rows(
 
 
 def compare_cli_rows(
-    work: str,
-    model_path: str,
-    good: Sequence[Tuple[str, Any, Dict[str, Any]]],
-    bad: Sequence[Tuple[str, Any, str]],
-    old: Optional[argparse.Namespace] = None,
-    make: Optional[Callable[[Dict[str, Any]], Any]] = None,
-    parse_flags: Optional[Callable[[str, Any], Any]] = None,
-) -> List[Row]:
+    work, model_path, good, bad, old=None, make=None, parse_flags=None
+):
     """methods.cli_rows through the tree's parsers on the model at model_path: absent = train args
     (WORK/train-compare) and old (default: model_path's args.json); bad kwargs through make
     (default: spaced_x0 over 50 steps); parse_flags(parser, flags) (default: parse on model_path).

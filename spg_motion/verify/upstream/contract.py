@@ -38,9 +38,7 @@ Log = List[Tuple[int, bool]]
 SPG_ONLY = dict(spg_scale=0.3, spg_kernel=7)
 
 
-def spg(
-    name: str, scale: float, kernel: int, start: float = 0.0, stop: float = 1.0, **kw
-) -> Case:
+def spg(name: str, scale: float, kernel: int, start=0.0, stop=1.0, **kw) -> Case:
     """An SPG case (kw: cfg, grad, extra)."""
     s = dict(spg_scale=scale, spg_kernel=kernel, spg_start=start, spg_stop=stop)
     return Case(name, "spg", s, **kw)

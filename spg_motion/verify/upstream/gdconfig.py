@@ -1,9 +1,8 @@
-"""What the harnesses of the DiffusionConfig upstreams (GMD and CondMDI, its fork) share.
+"""What the DiffusionConfig upstreams' harnesses share (GMD and CondMDI, its fork).
 
-Both build ``SpacedDiffusion(use_timesteps, conf=DiffusionConfig(...))`` over the 1000-step cosine
-schedule, run the model under ``torch.cuda.amp.autocast(enabled=conf.fp16)`` (a recording
-stand-in here: CPU has none) and respace to ``[n]`` or ``'ddim100'``. Python 3.7 compatible; the
-tree's modules are imported when called.
+Both build ``SpacedDiffusion(use_timesteps, conf=DiffusionConfig(...))`` (1000-step
+cosine schedule, respaced to ``[n]`` or ``'ddim100'``) and call the model under
+``torch.cuda.amp.autocast(enabled=conf.fp16)`` (a recording stand-in here). Python 3.7.
 """
 
 import argparse
@@ -23,14 +22,14 @@ STEPS = 1000
 LOOPS = {"ddpm": "p_sample_loop", "ddim": "ddim_sample_loop"}
 Settings = Union[None, Tuple[float, int, float, float], Dict[str, Any]]
 SPG_KEYS = ("spg_scale", "spg_kernel", "spg_start", "spg_stop")
-# bad spg_* settings (scale, kernel, start, stop) of a diffusion, and the field its error names
+# bad spg_* settings (scale, kernel, start, stop), the field the error names
 BAD_CONFIG = [((0.1, 4, 0.0, 1.0), "spg_kernel"), ((0.1, 5, 0.0, 1.5), "spg_stop")]
 BAD_CONFIG += [((float("inf"), 5, 0.0, 1.0), "spg_scale")]
 BAD_CONFIG += [((0.1, 5, 0.7, 0.2), "spg_start")]
 
 
 def use_timesteps(spacing) -> List[int]:
-    """The kept original steps of a respacing, computed here ([n]: evenly rounded; 'ddim100': stride 10)."""
+    """Kept original steps of a respacing ([n]: evenly rounded; ddim100: stride 10)."""
     if spacing == "ddim100":
         return list(range(0, STEPS, STEPS // 100))
     n = spacing[0]
@@ -41,13 +40,10 @@ def use_timesteps(spacing) -> List[int]:
 
 
 def diffusion(case: Dict[str, Any], settings: Settings, eps: bool, **conf_extra: Any):
-    """The tree's SpacedDiffusion as its create_gaussian_diffusion builds it (x0 or eps, fixed small).
+    """The tree's SpacedDiffusion as create_gaussian_diffusion builds it (x0 or eps).
 
-    settings: None (all off), SPG's (scale, kernel, start, stop), or a dict of DiffusionConfig
-    fields (SPG's: spg_scale, spg_kernel, spg_start, spg_stop; a compare case's:
-    spg_motion.verify.upstream.methods.OFF's keys, SPG's kernel from case['spg_kernel'] when
-    SPG is on).
-    """
+    settings: None (all off), SPG's (scale, kernel, start, stop) or config fields
+    (methods.OFF's keys; SPG's kernel from case['spg_kernel'] when on)."""
     from diffusion import gaussian_diffusion as gd
     from diffusion.respace import DiffusionConfig, SpacedDiffusion, space_timesteps
 
@@ -77,7 +73,7 @@ def old_of(path: str) -> Callable[[], argparse.Namespace]:
 
 
 def role_spg(role: str, make: Callable, enable_spg: Callable) -> Callable[[Any], Any]:
-    """on(case): this role's SPG diffusion: base the adapter on make(case, None), else the patch."""
+    """on(case): this role's SPG diffusion (base: the adapter on make(case, None))."""
 
     def on(case):
         if role == "base":
@@ -92,7 +88,7 @@ _AMP = []  # type: List[bool]
 
 @contextlib.contextmanager
 def _autocast(enabled: bool = True):
-    """Recording stand-in of torch.cuda.amp.autocast (CPU has none): tracks the active context."""
+    """Recording stand-in of torch.cuda.amp.autocast (none on CPU)."""
     _AMP.append(bool(enabled))
     try:
         yield
@@ -107,7 +103,7 @@ def in_autocast() -> bool:
 
 @contextlib.contextmanager
 def recording_amp(on: bool):
-    """gaussian_diffusion's ``amp`` (torch.cuda.amp) is the recording stand-in in the block (if on)."""
+    """gaussian_diffusion's ``amp`` is the recording stand-in in the block (if on)."""
     from diffusion import gaussian_diffusion as gd
 
     old = gd.amp
@@ -120,14 +116,14 @@ def recording_amp(on: bool):
 
 
 class Mock(common.LoggingMock):
-    """A LoggingMock logging (timesteps, grad, inside an enabled autocast, float32 input) per call."""
+    """A LoggingMock logging (timesteps, grad, in autocast, float32 input) per call."""
 
     def record(self, x):
         return (in_autocast(), x.dtype == torch.float32)
 
 
 def run_loop(d, x: Dict[str, Any], model, shape, kwargs, seed: int, **kw):
-    """d's loop of x['loop'] (ddpm, ddim), seeded, under the stand-in amp if x['fp16']: the sample."""
+    """The sample of d's loop x['loop'], seeded, with stand-in amp if x['fp16']."""
     loop = d.p_sample_loop if x["loop"] == "ddpm" else d.ddim_sample_loop
     torch.manual_seed(seed)
     with recording_amp(x["fp16"]):
@@ -136,7 +132,7 @@ def run_loop(d, x: Dict[str, Any], model, shape, kwargs, seed: int, **kw):
 
 
 def cfg64(model: Callable, key: str) -> Callable:
-    """CFG combined here (the reference's model): u + y[key] (per sample) (c - u), input dtype."""
+    """CFG combined here (the reference's model): u + y[key] (per sample) (c - u)."""
 
     def cfg(z, ts, y=None, **kw):
         c, u = model(z, ts, y, **kw), model(z, ts, dict(y, uncond=True), **kw)
@@ -146,10 +142,9 @@ def cfg64(model: Callable, key: str) -> Callable:
 
 
 def grad_ratio_err(fresh, shape, on, off, scale) -> float:
-    """One p_mean_variance at a mid step with grad: |d(w.pred_xstart)/dx (SPG) - (1+s) d(..)/dx (off)| / max.
+    """max |d(w.pred_xstart)/dx (on) - (1+s) d(..)/dx (off)| / max at a mid step.
 
-    fresh() -> (a fresh model, its model_kwargs); shape [B, C, 1, T]; on, off: the diffusions.
-    """
+    fresh() -> (a fresh model, its model_kwargs); on, off: the diffusions."""
     g = torch.Generator()
     g.manual_seed(9)
     x0, w = torch.randn(shape, generator=g), torch.randn(shape, generator=g)
@@ -169,9 +164,8 @@ def grad_ratio_err(fresh, shape, on, off, scale) -> float:
 def step_err(d, shape, fresh, fp16: bool, want: Callable, also=None) -> float:
     """Max weighted rel. error of d's pred_xstart [B,C,1,T] at 6 steps from random x_t.
 
-    fresh() -> (model, model_kwargs); want(i, t, x_t, model_kwargs) -> (float64 x0, weight),
-    drawn after the same seed as the loop's step (SPG's draw); also(k, i, t, x_t, kwargs,
-    pred_xstart, x0) sees each step. i: the step's index in the run, t = n - 1 - i.
+    fresh() -> (model, kwargs); want(i, t, x_t, kwargs) -> (float64 x0, weight),
+    after the loop's seed; also(k, i, t, x_t, kwargs, pred_xstart, x0); t = n - 1 - i.
     """
     n, err = d.num_timesteps, 0.0
     for k, i in enumerate(sorted({0, 1, n // 3, n // 2, n - 2, n - 1})):
@@ -195,7 +189,7 @@ _SQRT_ABAR = []  # type: List[Any]
 
 
 def sqrt_abar():
-    """(sqrt(abar), sqrt(1 - abar)) float64 [1000] of the cosine schedule (the reference's betas)."""
+    """(sqrt(abar), sqrt(1 - abar)) float64 [1000] of the cosine schedule."""
     if not _SQRT_ABAR:
         abar = torch.from_numpy(ref.betas_for("cosine", STEPS)).neg().add(1).cumprod(0)
         _SQRT_ABAR.append((abar.sqrt(), (1 - abar).sqrt()))
@@ -203,10 +197,8 @@ def sqrt_abar():
 
 
 def reference(case, seed, model, encode, shape, kwargs, pred, on=True) -> torch.Tensor:
-    """spg_motion.verify.reference.sample (float64) of a case on the reference model, its method
-    on (SPG's: or off), seeded as the loops are (extra: 'spacing', 'loop', a compare case's
-    'spg_kernel'); kwargs: the model_kwargs, SPG's mask y['mask']; encode: ICG's text encoder.
-    """
+    """reference.sample (float64) of a case, its method on (SPG: or off), seeded as
+    the loops; kwargs: model_kwargs (SPG's mask y['mask']); encode: ICG's."""
     c, mask = case.extra, kwargs["y"]["mask"]
     steps = use_timesteps(c["spacing"])
     betas, tmap = ref.respace(ref.betas_for("cosine", STEPS), steps)
@@ -224,17 +216,15 @@ def reference(case, seed, model, encode, shape, kwargs, pred, on=True) -> torch.
 
 
 def row(check: str, errs: Sequence[float], tol=0.0, n=None, agg=None) -> Row:
-    """Row(check, n (default: one per error), agg of the errors (default common.worst; NaN if
-    none), tol)."""
+    """Row(check, n (default: one per error), agg(errors) (worst; none: NaN), tol)."""
     errs = [float(e) for e in errs]
     err = (agg or (lambda e: common.worst(*e)))(errs) if errs else float("nan")
     return Row(check, len(errs) if n is None else n, err, tol)
 
 
 def reference_rows(cases, seed0: int, base, reference, floor, tol: float) -> List[Row]:
-    """The float32 floor rows (base's SPG off vs reference(case, seed, False), a row per
-    floor(case) -> (check, tolerance), or None: no reference) and the adapter's vs reference.
-    """
+    """The float32 floor rows (base's SPG off vs reference(case, seed, False), per
+    floor(case) -> (check, tol) or None: no reference), the adapter's vs reference."""
     errs, adapter = {}, []  # type: Dict[Tuple[str, float], List[float]], List[float]
     for i, c in enumerate(cases):
         if floor(c):
@@ -247,7 +237,7 @@ def reference_rows(cases, seed0: int, base, reference, floor, tol: float) -> Lis
 
 
 def write_model_dirs(work: str, prefix: str, models: Dict[str, Dict[str, Any]]):
-    """One folder WORK/PREFIXNAME with an args.json per {name: args}; {name: its model path} (never loaded)."""
+    """A folder WORK/PREFIXNAME with args.json per {name: args}; {name: model path}."""
     paths = {}
     for name, d in models.items():
         folder = os.path.join(work, prefix + name)
@@ -267,8 +257,7 @@ def old_args(defaults: argparse.Namespace) -> argparse.Namespace:
 
 
 def config_err(make) -> int:
-    """Bad spg_* config values of the patched GaussianDiffusion (make(settings)) and learned variances
-    with SPG on: how many did not raise a ValueError naming the field."""
+    """Count: bad spg_* values of make(settings), learned variances, no ValueError."""
     from diffusion import gaussian_diffusion as gd
     from diffusion.respace import DiffusionConfig, SpacedDiffusion
 
@@ -281,10 +270,8 @@ def config_err(make) -> int:
 
 
 def cli_rows(work, train, m, ddim, bad, names, name_parsers, mean_type=None):
-    """The SPG CLI rows both share, on the model at m: create_gaussian_diffusion's schedules
-    (1000 steps; ddim: a --use_ddim model) == plain's == use_timesteps (mean_type: the
-    model_mean_type name), spg_name of (flags, name) in name_parsers, bad (parser, flags, flag),
-    absent args (train args in WORK/train, m's old args) off, bad config values (config_err).
+    """SPG's CLI rows on the model at m: schedules (ddim: --use_ddim; mean_type), the
+    spg_name of names' flags, bad flags, absent (WORK/train, old) args off, config_err.
     """
     from utils import parser_util
     from utils.model_util import create_gaussian_diffusion
@@ -320,7 +307,6 @@ def cli_rows(work, train, m, ddim, bad, names, name_parsers, mean_type=None):
 
 
 def compare_cli_rows(work, m, good, bad) -> List[Row]:
-    """common.compare_cli_rows on the model at m: absent = train args and m's old args (old_of),
-    bad kwargs through plain([50], settings)."""
+    """common.compare_cli_rows on the model at m (old_of(m); plain([50], kwargs))."""
     kwargs = lambda kw: plain([50], dict(methods.OFF, **kw))  # noqa: E731
     return common.compare_cli_rows(work, m, good, bad, old=old_of(m)(), make=kwargs)

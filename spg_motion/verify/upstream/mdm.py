@@ -1,13 +1,9 @@
 """MDM's harness file: its diffusion, loops, CFG wrapper and CLI for the shared rows (``contract``).
 
-Setting: MockDenoiser (x0 or eps, 263 features, ``[B, 263, 1, 196]``), batch of 4 with
-lengths 196, 120, 61, 40 (``y['mask']``), text condition (A2M's ``y['action']`` in two
-comparison cases); MDM's 50-step cosine schedule built by ``create_gaussian_diffusion`` from an
-``args.json`` of a 50-step model (kind ``args``, flags through MDM's parser), plus an
-eps-prediction and a 1000-to-50 respaced ``SpacedDiffusion`` built directly; with and without
-MDM's ``ClassifierFreeSampleModel`` (``utils/sampler_util.py``), per-sample ``y['scale']``.
-Stand-ins only for clip, smplx, joblib (and scipy when it is not installed): imported by
-MDM's modules, never called by the checks.
+MockDenoiser (x0 or eps, ``[B, 263, 1, 196]``, lengths 196, 120, 61, 40 in ``y['mask']``), text
+(A2M's ``y['action']`` in two comparison cases); the 50-step cosine schedule of an ``args.json``
+through MDM's parser and ``create_gaussian_diffusion``, an eps and a 1000-to-50 respaced one;
+with and without MDM's CFG wrapper (per-sample ``y['scale']``). Stand-ins: clip, smplx, joblib.
 """
 
 import os
@@ -21,21 +17,14 @@ from spg_motion.verify.upstream import common, contract, methods, stubs
 B, NFEATS, T, STEPS = 4, 263, 196, 50
 SHAPE = (B, NFEATS, 1, T)
 LENGTHS = [196, 120, 61, 40]
-TEXTS = [
-    "a person walks forward",
-    "a person jumps",
-    "a person waves",
-    "a person sits down",
-]
+TEXTS = ["a person " + w for w in ("walks forward", "jumps", "waves", "sits down")]
 A2M_ACTIONS = [3, 0, 11, 7]
 CFG_SCALE = [2.5, 1.5, 1.0, 4.0]  # per-sample y['scale'], as MDM's samplers set it
 MOCK_SEED = 7
 # Errors are max |a - b| / max(1, |b|) against the float64 reference after all 50 steps.
 LOOP_TOL = 1e-4  # MDM's float32 loop, x0 prediction, no CFG
-# MDM's float32 loop where float32 rounding is amplified: per-sample CFG scales up to 4 (both
-# the main and the weak call), eps prediction (x0 = (x - sqrt(1 - abar) eps) / sqrt(abar) at
-# the first cosine step, |x0| up to ~300), 1000-step betas respaced to 50. The float64 rows
-# show that these cases agree to F64_TOL once float32 is out of the way.
+# ... where rounding is amplified: CFG scales up to 4 (main and weak call), eps (|x0| up to
+# ~300 at the first cosine step), 1000 steps respaced (the float64 rows: F64_TOL).
 LOOP_TOL_AMPLIFIED = 3e-2
 PRESET = ["--spg_preset", "mdm-humanml3d"]  # scale 0.3, kernel 5
 INTERVAL = ["--spg_scale", "0.5", "--spg_kernel", "7"]
@@ -62,21 +51,17 @@ CASES = [
     _spg("ddim respaced 1000->50", "ddim", PRESET, kind="respaced"),
 ]
 C, ICG, ACTION = methods.Case, dict(icg_scale=0.5), dict(cond="action")
-SAG = dict(spg_scale=0.3, spg_noise="posterior")
+SAG, SG = dict(spg_scale=0.3, spg_noise="posterior"), dict(sg_scale=0.3, sg_shift=40)
+SG5, RESPACED = dict(SG, sg_scale=0.5), dict(kind="respaced")
 COMPARE = [
     C("icg text ddpm", "icg", ICG),
     C("icg text ddim+cfg", "icg", dict(icg_scale=1.0), cfg=True),
     C("icg action ddpm", "icg", ICG, extra=ACTION),
     C("icg action ddpm+cfg", "icg", ICG, cfg=True, extra=ACTION),
-    C("sg ddpm (50 steps: dt 40 -> 2)", "sg", dict(sg_scale=0.3, sg_shift=40)),
+    C("sg ddpm (50 steps: dt 40 -> 2)", "sg", SG),
     C("sg ddim+cfg", "sg", dict(sg_scale=0.3, sg_shift=20), cfg=True),
-    C("sg ddim with_grad", "sg", dict(sg_scale=0.3, sg_shift=40), grad=True),
-    C(
-        "sg ddim respaced 1000->50 (dt in original steps)",
-        "sg",
-        dict(sg_scale=0.5, sg_shift=40),
-        extra=dict(kind="respaced"),
-    ),
+    C("sg ddim with_grad", "sg", SG, grad=True),
+    C("sg ddim respaced 1000->50 (dt in original steps)", "sg", SG5, extra=RESPACED),
     C("spg posterior noise ddpm", "spg_posterior", SAG),
     C("spg posterior noise ddim+cfg", "spg_posterior", SAG, cfg=True),
 ]
@@ -94,14 +79,9 @@ def make(tree: str, work: str, role: str) -> contract.Upstream:
     stubs.install("clip", "smplx", "joblib", *stubs.missing("scipy"))
     from spg_motion.adapters.guided_diffusion import enable_spg
 
-    model_path = common.write_args_json(
-        os.path.join(work, "model-" + role),
-        "model000000000.pt",
-        diffusion_steps=STEPS,
-        noise_schedule="cosine",
-        sigma_small=True,
-    )
-
+    args = dict(diffusion_steps=STEPS, noise_schedule="cosine", sigma_small=True)
+    folder = os.path.join(work, "model-" + role)
+    model_path = common.write_args_json(folder, "model000000000.pt", **args)
     return contract.Upstream(
         name="mdm",
         cases=CASES,
@@ -189,14 +169,8 @@ def _sample(diffusion, case, seed: int):
     ddpm = _x(case, "loop") == "ddpm"
     loop = diffusion.p_sample_loop if ddpm else diffusion.ddim_sample_loop
     torch.manual_seed(seed)
-    out = loop(
-        model,
-        SHAPE,
-        clip_denoised=False,
-        model_kwargs=_kwargs(case),
-        progress=False,
-        cond_fn_with_grad=case.grad,
-    )
+    kw = dict(clip_denoised=False, model_kwargs=_kwargs(case), progress=False)
+    out = loop(model, SHAPE, cond_fn_with_grad=case.grad, **kw)
     return out.detach().clone(), mock.log
 
 
@@ -213,33 +187,23 @@ def _reference(case, seed: int) -> torch.Tensor:
     mask = make_mask(LENGTHS, T)
     if case.method == "spg":
         s = common.settings_of(case.settings)
-        spg = dict(scale=s[0], kernel=s[1], start=s[2], stop=s[3], dim=-1, mask=mask)
+        spg = dict(zip(("scale", "kernel", "start", "stop"), s), dim=-1, mask=mask)
         kw = dict(spg=spg)
-    else:
-        independent = None
-        if _x(case, "cond") == "action":
+    else:  # A2M's independent condition: a random action
 
-            def independent(kwargs):
-                y = dict(kwargs["y"])
-                y["action"] = torch.randint(mock.num_actions, tuple(y["action"].shape))
-                return dict(kwargs, y=y)
+        def random_action(kwargs):
+            y = dict(kwargs["y"])
+            y["action"] = torch.randint(mock.num_actions, tuple(y["action"].shape))
+            return dict(kwargs, y=y)
 
+        indep = random_action if _x(case, "cond") == "action" else None
         kw = methods.reference_methods(
-            case, original, mask, encode=mock.encode_text, independent=independent
+            case, original, mask, encode=mock.encode_text, independent=indep
         )
+    kw.update(method=_x(case, "loop"), var="small", model_kwargs=_kwargs(case))
+    kw["pred"] = "eps" if _x(case, "kind") == "eps" else "x0"
     torch.manual_seed(seed)
-    return ref.sample(
-        model,
-        SHAPE,
-        betas,
-        tmap,
-        method=_x(case, "loop"),
-        var="small",
-        pred="eps" if _x(case, "kind") == "eps" else "x0",
-        model_kwargs=_kwargs(case),
-        original_num_steps=original,
-        **kw,
-    )
+    return ref.sample(model, SHAPE, betas, tmap, original_num_steps=original, **kw)
 
 
 # ---------------------------------------------------------------- CLI
@@ -271,26 +235,18 @@ def _cli_rows(work: str, model_path: str) -> List[Row]:
     ]
     absent = common.absent_err(os.path.join(work, "train"), common.old_args(model_path))
     check = "absent SPG args (train args, old args.json): off"
-    return common.spg_cli_rows(
-        "flags parse (generate/evaluation/edit) and reach the diffusion",
-        good,
-        bad,
-        model_path,
-        STEPS,
-        Row(check, 2, absent, 0.0),
-        lambda kw: common.spaced_x0(STEPS, [STEPS], **kw),
-    )
+    make = lambda kw: common.spaced_x0(STEPS, [STEPS], **kw)  # noqa: E731
+    absent = Row(check, 2, absent, 0.0)
+    check = "flags parse (generate/evaluation/edit) and reach the diffusion"
+    return common.spg_cli_rows(check, good, bad, model_path, STEPS, absent, make)
 
 
 def _compare_cli(work: str, model_path: str) -> List[Row]:
     """ICG / SG / SAG's-noise flags through MDM's parsers (generate, evaluation, edit, unconstrained A2M)."""
+    a2m = dict(dataset="humanact12", unconstrained=True, cond_mask_prob=0.0)
+    folder = os.path.join(work, "model-unconstrained")
     unconstrained = common.write_args_json(
-        os.path.join(work, "model-unconstrained"),
-        "model000000000.pt",
-        diffusion_steps=STEPS,
-        dataset="humanact12",
-        unconstrained=True,
-        cond_mask_prob=0.0,
+        folder, "model000000000.pt", diffusion_steps=STEPS, **a2m
     )
     g, e, ed, u = "generate_args", "evaluation_parser", "edit_args", "unconstrained"
     sg, pre = "--sg_scale 0.3 --sg_shift 40", "--spg_preset mdm-humanml3d"

@@ -18,7 +18,7 @@ float64 reference, its comparison cases and CLI); everything else is here, once:
 """
 
 import os
-from typing import Any, Callable, Dict, List, NamedTuple, Optional, Sequence, Tuple
+from typing import Any, Callable, Dict, List, NamedTuple, Sequence, Tuple
 
 from spg_motion.patches import COMPARE
 from spg_motion.verify.table import Row
@@ -29,11 +29,8 @@ SEED = 2000  # the compare case i's seed: SEED + i
 
 # settings (the diffusion's attributes) of every method off
 OFF = dict(spg_scale=0.0, icg_scale=0.0, sg_scale=0.0, sg_shift=None, spg_noise="fresh")
-METHOD_NAMES = {
-    "icg": "ICG",
-    "sg": "SG",
-    "spg_posterior": "SPG with SAG's deterministic noise",
-}
+METHOD_NAMES = dict(icg="ICG", sg="SG")
+METHOD_NAMES["spg_posterior"] = "SPG with SAG's deterministic noise"
 
 
 class Case(NamedTuple):
@@ -65,9 +62,8 @@ def vendored_row(tree: str, core_dir: str = "") -> Row:
     """The tree's spg_compare.py is the project's compare.py, and the one imported."""
     import spg_compare
 
-    ok = common.vendored(
-        os.path.join(tree, core_dir, "spg_compare.py"), COMPARE, spg_compare
-    )
+    path = os.path.join(tree, core_dir, "spg_compare.py")
+    ok = common.vendored(path, COMPARE, spg_compare)
     check = "compare: the tree imports its spg_compare.py == project's compare.py"
     return Row(check, 1, float(not ok), 0.0)
 
@@ -113,9 +109,8 @@ def rows(up: Any, base: Dict[str, Any], run: Callable, tree: str) -> List[Row]:
         bits = common.worst(bits, common.bit_diff(got, want))
         calls += abs(len(log) - len(want_log))
         calls += int([t for t, _ in log] != [t for t, _ in want_log])
-    check, n = "compare: every method off: loops bit-identical to unpatched", len(
-        up.cases
-    )
+    n, check = len(up.cases), "compare: every method off: "
+    check += "loops bit-identical to unpatched"
     out += [Row(check, n, bits, 0.0)]
     out += [Row("compare: every method off: same model calls", n, calls, 0.0)]
     by = {}  # type: Dict[str, Dict[str, List[float]]]
@@ -148,14 +143,7 @@ def rows(up: Any, base: Dict[str, Any], run: Callable, tree: str) -> List[Row]:
     return out + up.compare_cli()
 
 
-def cli_rows(
-    good: Sequence[Tuple[str, Sequence[str], Dict[str, Any]]],
-    bad: Sequence[Tuple[str, Sequence[str], str]],
-    parse: Callable[[str, Sequence[str]], Any],
-    make: Callable[[Any], Any],
-    absent: Sequence[Any],
-    kwargs: Callable[[Dict[str, Any]], Any],
-) -> List[Row]:
+def cli_rows(good, bad, parse, make, absent: Sequence[Any], kwargs) -> List[Row]:
     """The CLI rows: good (parser, flags, settings) reach args and make(args) (the diffusion); bad
     (parser, flags, flag) exit 2 naming flag (two methods at once name both); absent (arg namespaces)
     give settings off; kwargs(bad settings) raise a ValueError naming the setting."""
@@ -199,9 +187,7 @@ def argparse_off():
     return argparse.Namespace(**OFF)
 
 
-def reproduce_rows(
-    upstream: str, parse: Callable[[str, Sequence[str]], Any]
-) -> List[Row]:
+def reproduce_rows(upstream: str, parse: Callable[[str, Sequence[str]], Any]):
     """One row per spg_motion.reproduce table of this upstream: every row's command line, parsed by the
     tree's own parser (parse(parser name, the script's arguments)), gives the settings it names
     (comparison methods, SPG's preset, the CFG scale)."""
@@ -236,14 +222,8 @@ def reproduce_rows(
 
 
 def reference_methods(
-    case: Case,
-    steps: int,
-    mask=None,
-    kernel: int = 5,
-    dim: int = -1,
-    encode: Optional[Callable] = None,
-    independent: Optional[Callable] = None,
-) -> Dict[str, Any]:
+    case, steps, mask=None, kernel=5, dim=-1, encode=None, independent=None
+):
     """The spg= / weak= arguments of reference.sample for a compare case: SAG's noise, SG's shift
     (sg_steps in the model's `steps`), ICG's independent condition (independent(kwargs), default:
     y['text_embed'] = reference.random_embedding(encode(y['text'])))."""
@@ -263,6 +243,5 @@ def reference_methods(
             emb = ref.random_embedding(encode(kwargs["y"]["text"]))
             return dict(kwargs, y=dict(kwargs["y"], text_embed=emb))
 
-    return dict(
-        spg=None, weak=dict(method="icg", scale=s["icg_scale"], kwargs=independent)
-    )
+    weak = dict(method="icg", scale=s["icg_scale"], kwargs=independent)
+    return dict(spg=None, weak=weak)

@@ -1,13 +1,7 @@
 """MotionDiffuse's harness file: DDPMTrainer's diffusion, loops, scripts (``contract``).
 
-A tiny ``MotionTransformer`` (``TREE/text2motion`` first on ``sys.path``), random
-weights; eps prediction, fixed small variances, DDPMTrainer's linear schedule (1000 and
-50 steps); 4 texts, lengths 196, 120, 61, 40, ``[B, T, 263]``: ``DDPMTrainer.generate``
-(``length`` ``[B]`` as visualization.py passes it, ``[B, 1]`` as the evaluator) and
-``ddim_sample_loop``. Stand-ins: a tiny deterministic ``clip`` (``encode_text`` runs
-it); mmcv, cv2 (scipy, matplotlib, PIL if missing), never called; in the CLI rows the
-data loaders, evaluator networks and skeleton recovery, which stop the scripts once
-the diffusion has sampled.
+A tiny random ``MotionTransformer``, eps, linear schedule, ``[B, T, 263]`` masked by ``length``.
+Stand-ins: a tiny clip, mmcv, cv2; loaders, evaluator, skeleton recovery stop the scripts.
 """
 
 import argparse
@@ -18,12 +12,14 @@ import os
 import runpy
 import sys
 import types
-from typing import Any, Callable, Dict, List, Optional, Tuple
+from typing import Any, Dict, List, Optional, Tuple
 from unittest import mock
 
 import numpy as np
 import torch
 
+from spg_motion.verify import reference as ref
+from spg_motion.verify.mocks import make_mask_btc
 from spg_motion.verify.table import Row
 from spg_motion.verify.upstream import common, contract, methods, stubs
 
@@ -38,19 +34,15 @@ TINY = dict(latent_dim=16, ff_size=32, num_layers=2, num_heads=4, text_latent_di
 TINY.update(text_ff_size=64, num_text_layers=1, text_num_heads=2)
 # (scale, kernel, start, stop): the documented start (MDM HumanML3D's), an interval
 START, INTERVAL = (0.3, 5, 0.0, 1.0), (0.5, 7, 0.2, 0.6)
-# float32 rows: max |a - b| / max(1, max |ref|), on the sample's scale: an untrained eps
-# makes x0 up to 158 times too large (first of 1000 linear steps), samples reach 1e4 to
-# 1.5e6, and float32 rounding of that scale lands on every element (per element up to
-# 0.2 after 1000 steps). Measured up to 2.3e-6; the float64 rows: only float32 rounding.
+# float32 rows: max |a - b| / max(1, max |ref|), on the sample's scale (an untrained eps
+# gives samples of 1e4 to 1.5e6, whose rounding lands on every element); measured 2.3e-6
 LOOP_TOL = 1e-5
-# compare rows, float32, per element: eps prediction and SAG's noise (/ sqrt(1 - abar),
-# 0.045 at the last of 50 steps) amplify rounding (1.0e-2, SG 8e-4): MDM's amplified tol
+# compare rows, float32, per element: eps and SAG's noise amplify rounding (1e-2): MDM's
 COMPARE_F32_TOL = 3e-2
-
-
+_F64 = dict(on=False)  # float64(): _sample in common.float64_sampling, float64 network
 LOOP = dict(generate="p_sample_loop", ddim="ddim_sample_loop")
-G50 = dict(loop="generate", steps=50, eff=True)  # DDPMTrainer.generate, 50 steps
-D50 = dict(G50, loop="ddim")  # ddim_sample_loop
+G50 = dict(loop="generate", steps=50, eff=True, method="ddpm")  # DDPMTrainer.generate
+D50 = dict(G50, loop="ddim", method="ddim")  # ddim_sample_loop
 NO_EFF = dict(G50, eff=False, column=True)  # no_eff attention, length [B, 1]
 CASES = [  # the first: host reads, padding, grad, only scale and kernel
     contract.spg("generate 50", *START, extra=G50),
@@ -78,14 +70,18 @@ def make(tree: str, work: str, role: str) -> contract.Upstream:
     missing = stubs.missing("scipy", "matplotlib", "mpl_toolkits", "PIL")
     stubs.install("mmcv", "cv2", *missing)
     _install_clip()
+    from models.transformer import MotionTransformer
+
     from spg_motion.adapters.motiondiffuse import enable_spg
 
     kw = dict(name="motiondiffuse", cases=CASES, compare=COMPARE, sample=_sample)
     kw.update(reference=_reference, compare_tol=COMPARE_F32_TOL, extra=_extra)
-    kw.update(host_reads=_host_reads, f32_err=common.scaled_err, core_dir="text2motion")
+    reads = functools.partial(
+        common.host_reads, outside=MotionTransformer
+    )  # not its own
+    kw.update(host_reads=reads, f32_err=common.scaled_err, core_dir="text2motion")
     kw.update(cli=lambda: _cli_rows(code, work), compare_cli=_compare_cli)
-    # guided-diffusion's adapter and vendored row; its own: a GaussianDiffusion's steps
-    # (no timestep_map), 1 network call a step, the float64 run in _sample (its network)
+    # guided-diffusion's adapter and vendored row; no timestep_map, one call a step
     kw.update(contract.guided(code, enable_spg, GD), calls_per_step=lambda case: 1)
     kw.update(steps=lambda d: (list(range(d.num_timesteps))[::-1], d.num_timesteps))
     kw.update(float64=lambda: mock.patch.dict(_F64, on=True), seed=lambda i: SEED + i)
@@ -120,15 +116,11 @@ def _install_clip() -> None:
     sys.modules["clip"] = types.SimpleNamespace(load=load, tokenize=tokenize)
 
 
-_F64 = dict(on=False)  # float64(): _sample in common.float64_sampling, float64 network
-
-
 def _model(eff: bool) -> torch.nn.Module:
     """MotionTransformer at width 16, weights random, eval, logging calls in .calls."""
     from models.transformer import MotionTransformer
 
-    def log(module, inputs):  # (timesteps[0], grad enabled) as ints: thousands of small
-        # logged tensors fragment the heap (~0.8 MB a call)
+    def log(module, inputs):  # ints: many small logged tensors fragment the heap
         module.calls.append((int(inputs[1].reshape(-1)[0]), torch.is_grad_enabled()))
 
     m = MotionTransformer(NFEATS, num_frames=T, no_clip=False, no_eff=not eff, **TINY)
@@ -159,20 +151,6 @@ def _net(case, f64: bool = False):
     return model, kwargs
 
 
-def _host_reads(fn: Callable[[], Any]) -> int:
-    """Host reads of fn() outside the network (its generate_src_mask reads length)."""
-    from models.transformer import MotionTransformer
-
-    inside = [0]  # the network's own reads (and its call log's)
-
-    def call(self, *args, **kwargs):
-        with common.count_host_reads(inside):
-            return torch.nn.Module.__call__(self, *args, **kwargs)
-
-    with mock.patch.object(MotionTransformer, "__call__", call, create=True):
-        return common.host_reads(fn) - inside[0]
-
-
 def _trainer(steps: int, settings: Optional[Dict[str, Any]] = None, model=None):
     """DDPMTrainer around model, its diffusion built from an opt as get_opt gives it."""
     from trainers import DDPMTrainer
@@ -201,33 +179,23 @@ def _sample(d, case, seed: int):
 
 def _reference(case, seed: int) -> torch.Tensor:
     """spg_motion.verify.reference.sample of the case, its method on (float64)."""
-    from spg_motion.verify import reference as ref
-    from spg_motion.verify.mocks import make_mask_btc
-
     mask, steps = make_mask_btc(LENGTHS, T), case.extra["steps"]
     if case.method == "spg":
         s = common.settings_of(case.settings)
-        spg = dict(scale=s[0], kernel=s[1], start=s[2], stop=s[3], dim=1, mask=mask)
+        spg = dict(zip(("scale", "kernel", "start", "stop"), s), dim=1, mask=mask)
         kw = dict(spg=spg)
     else:  # ICG's independent condition: random xf_proj and xf_out
-
-        def indep(k):
-            return dict(k, **{n: ref.random_embedding(k[n]) for n in XF})
-
+        indep = lambda k: dict(k, **{n: ref.random_embedding(k[n]) for n in XF})  # noqa
         kw = methods.reference_methods(case, steps, mask, dim=1, independent=indep)
     model, kw["model_kwargs"] = _net(case, True)  # (its draws: before the seed)
-    kw.update(var="small", pred="eps")
-    kw["method"] = "ddim" if case.extra["loop"] == "ddim" else "ddpm"
+    kw.update(var="small", pred="eps", method=case.extra["method"])  # reference's loop
     torch.manual_seed(seed)
     with torch.no_grad():  # (else autograd chains all the steps' network calls)
         return ref.sample(model, SHAPE, ref.betas_for("linear", steps), **kw)
 
 
 def _pad_and_grad(d) -> Tuple[float, List[Any]]:
-    """(max |a - b| on real frames, 50 steps from x_T and from x_T with large padding;
-    the log of one p_mean_variance with grad enabled, + x0's requires_grad)."""
-    from spg_motion.verify.mocks import make_mask_btc
-
+    """(max |a - b| on real frames, x_T with/without big padding; a grad step's log)."""
     g, real = torch.Generator().manual_seed(SEED), make_mask_btc(LENGTHS, T)
     real = real.expand(SHAPE)
     x, other = torch.randn(SHAPE, generator=g), 50.0 * torch.randn(SHAPE, generator=g)
@@ -258,7 +226,6 @@ def _extra(role: str, saved: Dict[str, Any]) -> List[Row]:
         saved["pad_unmasked"] = _pad_and_grad(unmasked)[0]
         return []
     pad, grad_log = _pad_and_grad(_trainer(50, CASES[0].settings).diffusion)
-    pad += saved["pad_adapter"]
     want = [(25, True), (25, False), (-1, True)]  # t = 25 of 50: main, weak call; x0
     grad = int(grad_log != want) + int(saved["grad_adapter"] != want)
     floor = []  # SPG off against the reference with SPG off: 1000 steps, DDIM
@@ -272,8 +239,8 @@ def _extra(role: str, saved: Dict[str, Any]) -> List[Row]:
     leak = "control: without the length mask, padding content changes real frames"
     grad_check = "SPG on: weak call under no_grad, main call differentiable"
     return [
-        Row(f32 + " (the float32 floor)", len(floor), max(floor), LOOP_TOL),
-        Row(mask + " (patch, adapter)", 2, pad, 0.0),
+        Row(f32 + " (the float32 floor)", len(floor), common.worst(*floor), LOOP_TOL),
+        Row(mask + " (patch, adapter)", 2, pad + saved["pad_adapter"], 0.0),
         Row(leak, 1, float(not saved["pad_unmasked"] > 0), 0.0),
         Row(grad_check + " (patch, adapter)", 2, grad, 0.0),
     ]
@@ -314,11 +281,10 @@ def _write_opt(work: str) -> str:
     for sub in ("meta", "model"):
         os.makedirs(os.path.join(save, sub), exist_ok=True)
     opt = dict(name="tiny", dataset_name="t2m", checkpoints_dir=ckpt, unit_length=4)
-    opt.update(num_layers=2, latent_dim=16, diffusion_steps=STEPS)
-    opt.update(no_clip=False, no_eff=False)
+    opt.update(num_layers=2, latent_dim=16, diffusion_steps=STEPS, no_clip=False)
+    lines = ["%s: %s\n" % kv for kv in sorted(dict(opt, no_eff=False).items())]
     with open(os.path.join(save, "opt.txt"), "w") as f:
-        f.write("------------ Options -------------\n")
-        f.writelines("%s: %s\n" % kv for kv in sorted(opt.items()))
+        f.writelines(["------------ Options -------------\n"] + lines)
         f.write("-------------- End ----------------\n")
     for stat, value in (("mean", np.zeros), ("std", np.ones)):
         np.save(os.path.join(save, "meta", stat + ".npy"), value(NFEATS, np.float32))
@@ -372,7 +338,6 @@ def _run_script(code: str, opt: str, script: str, flags: str):
 def _cli_rows(code: str, work: str) -> List[Row]:
     """The flags through visualization.py and evaluation.py; absent settings; errors."""
     from options.train_options import TrainCompOptions
-    from spg_motion.verify import reference as ref
     from trainers import DDPMTrainer
     from utils.get_opt import get_opt
 
@@ -397,19 +362,18 @@ def _cli_rows(code: str, work: str) -> List[Row]:
         old = get_opt(opt, torch.device("cpu"))
     ds = [DDPMTrainer(o, torch.nn.Identity()).diffusion for o in (train, old)]
     absent = sum(int(common.settings_of(d) != common.OFF) for d in ds)
+    bad_err = common.bad_flags_err(bad, run)
     bad_kw = common.value_error_err(lambda kw: _trainer(50, kw), common.BAD_KWARGS)
     check = "flags parse (visualization.py, evaluation.py) and reach "
     check += "DDPMTrainer's diffusion"
     names = "output names carry the SPG settings (gif, evaluation log)"
     calls = "visualization.py: 1 network call per step, 2 on guided steps"
-    absent_check = "absent SPG settings (training options, old opt.txt): off"
-    bad_check = "bad SPG flags: parser error naming the flag"
     return [
         Row(check, len(good), err(0, good), 0.0),
         Row(names, len(good), err(1, good), 0.0),
         Row(calls, len(vis), err(2, vis), 0.0),
-        Row(bad_check, len(bad), common.bad_flags_err(bad, run), 0.0),
-        Row(absent_check, 2, absent, 0.0),
+        Row("bad SPG flags: parser error naming the flag", len(bad), bad_err, 0.0),
+        Row("absent SPG settings (training options, old opt.txt): off", 2, absent, 0.0),
         Row("bad spg_* kwargs: ValueError naming the argument", 4, bad_kw, 0.0),
     ]
 

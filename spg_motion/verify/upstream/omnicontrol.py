@@ -1,14 +1,9 @@
-"""OmniControl's harness file: its diffusion, loop, ControlNet model, CFG wrapper and CLI for the shared rows (``contract``).
+"""OmniControl's harness file: its diffusion, loop, ControlNet model, CFG wrapper and CLI for ``contract``.
 
-196 frames, ``p_sample_loop(clip_denoised=False)`` as ``sample/generate.py`` calls it. No hint:
-LoggingMock (x0 or eps, ``[B, 263, 1, 196]``), text, with and without OmniControl's CFG wrapper,
-1000 steps (``create_gaussian_diffusion`` of an ``args.json`` and the flags) and 1000 -> 50
-respaced (masked lengths, interval, eps with fixed large variance). A hint ``y['hint']``
-``[B, 196, 66]``: OmniControl's ``CMDM`` (width 16, 2 layers, all weights random so the
-zero-initialised ControlNet matters) and its spatial ``guide()``, which is not SPG: no reference
-row, OmniControl's own rows instead (the 50-step hint run stops after 40 steps, guide() takes 500
-gradient steps below t = 10). Stand-ins: ``clip`` (the CMDM calls it), ``model.rotation2xyz``,
-a missing scipy, the normalisation files read from the cwd (WORK); ``np.float`` shimmed here.
+No hint: LoggingMock (x0 or eps, ``[B, 263, 1, 196]``), text, with and without OmniControl's CFG
+wrapper, 1000 steps (``args.json`` + flags) and 1000 -> 50 respaced. A hint ``y['hint']`` ``[B, 196,
+66]``: OmniControl's ``CMDM`` (width 16, random weights) and its spatial ``guide()``, which is not SPG:
+own rows instead of a reference. Stand-ins: ``clip``, ``model.rotation2xyz``, the statistics files.
 """
 
 import contextlib
@@ -45,9 +40,8 @@ BAD = {
     G: "--spg_kernel 4; --spg_stop -0.5; --spg_scale nan; --spg_preset mdm-humanml3d",
     E: "--spg_start 0.8 --spg_stop 0.3; --spg_kernel 0; --spg_kernel 4.5",
 }
-# A case's extra: kind ('args': generate_args(flags) + create_gaussian_diffusion, 1000 steps;
-# 'ddimN'(-eps): SpacedDiffusion(space_timesteps(1000, 'ddimN')), eps: eps prediction, fixed
-# large variance), lengths; these: steps run (None: all), hint (CMDM, y['hint']), float32 tol
+# A case's extra: kind ('args': the CLI's 1000 steps; 'ddimN'(-eps): respaced, eps with fixed
+# large variance), lengths, steps run (None: all), hint (CMDM, y['hint']), float32 tol
 DEFAULTS = dict(flags="", steps=None, hint=False, cond_mode=None, tol=LOOP_TOL)
 
 
@@ -95,8 +89,7 @@ def make(tree: str, work: str, role: str) -> contract.Upstream:
     path = common.write_args_json(model, "model_humanml3d.pt")
     old = lambda: common.old_args(path)  # noqa: E731
 
-    def steps(d):
-        """(original timesteps of the case's run (RUN), in run order; 1000)."""
+    def steps(d):  # the original timesteps of the case's run (RUN), in run order
         return d.timestep_map[::-1][: getattr(d, RUN, None)], d.original_num_steps
 
     return contract.Upstream(
@@ -311,18 +304,6 @@ def _reference(case, seed: int, spg_on: bool = True) -> torch.Tensor:
     )
 
 
-def _hint_err(case, run: Dict[str, Any]) -> int:
-    """Calls that did not see the case's hint and text (CFG: cond, uncond), plus ControlNet calls missing."""
-    want = _kwargs(case)["y"]
-    bad = abs(run["ctrl"] - len(run["log"]))
-    for k, (_, _, y) in enumerate(run["log"]):
-        hint, text = y.get("hint"), y.get("text")
-        ok = torch.is_tensor(hint) and torch.equal(hint, want["hint"])
-        ok = ok and text is not None and list(text) == list(want["text"])
-        bad += int(not (ok and bool(y.get("uncond")) == (case.cfg and k % 2 == 1)))
-    return bad
-
-
 def _extra(role: str, saved: Dict[str, Any]) -> List[Row]:
     """Base: the adapter's hint runs into saved. Patched: SPG off's float32 drift, the hint rows."""
     hinted = [c for c in CASES if c.extra["hint"]]
@@ -336,7 +317,14 @@ def _extra(role: str, saved: Dict[str, Any]) -> List[Row]:
     hint = guide = changed = 0.0
     for c in hinted:
         off, on, ad = RUNS[c.name, False], RUNS[c.name, True], saved["adapter", c.name]
-        hint += _hint_err(c, on) + abs(on["ctrl"] - ad["ctrl"])
+        # every call sees the hint and text (CFG: cond, uncond); ControlNet runs in each
+        want = _kwargs(c)["y"]
+        hint += abs(on["ctrl"] - len(on["log"])) + abs(on["ctrl"] - ad["ctrl"])
+        for k, (_, _, y) in enumerate(on["log"]):
+            hint_k, text = y.get("hint"), y.get("text")
+            ok = torch.is_tensor(hint_k) and torch.equal(hint_k, want["hint"])
+            ok = ok and text is not None and list(text) == list(want["text"])
+            hint += int(not (ok and bool(y.get("uncond")) == (c.cfg and k % 2 == 1)))
         guide += sum(abs(r["guides"] - on["ran"]) for r in (on, off, ad))
         changed += float(torch.equal(on["out"], off["out"]))
     rows = [
@@ -371,6 +359,8 @@ def _cli_rows(work: str, path: str) -> List[Row]:
 
 def _compare_cli(work: str, path: str) -> List[Row]:
     """ICG / SG / SAG's-noise flags through OmniControl's parsers, CMDM's text_embed, reproduce."""
+    from spg_motion import compare
+
     sg = dict(sg_scale=0.3, sg_shift=40)
     good = [
         (G, "--icg_scale 0.5", dict(icg_scale=0.5)),
@@ -389,16 +379,8 @@ def _compare_cli(work: str, path: str) -> List[Row]:
     make = lambda kw: _diffusion(case, dict(methods.OFF, **kw), path)  # noqa: E731
     parse = lambda parser, flags: common.parse(parser, path, flags)  # noqa: E731
     rows = common.compare_cli_rows(work, path, good, bad, make=make)
-    rows.append(_cmdm_text_embed_row())
-    return rows + methods.reproduce_rows("omnicontrol", parse)
-
-
-def _cmdm_text_embed_row() -> Row:
-    """The patched CMDM reads y['text_embed'] in both branches (own embedding: same bits; random: not)."""
-    from spg_motion import compare
-
-    _, inner = _model(CASES[3])
-    y = _kwargs(CASES[3])["y"]
+    # the patched CMDM reads y['text_embed'] in both branches (own: same bits; random: not)
+    (_, inner), y = _model(CASES[3]), _kwargs(CASES[3])["y"]
     x = torch.randn(2, NFEATS, 1, T, generator=torch.Generator().manual_seed(4))
     t, emb = torch.tensor([500, 300]), inner.encode_text(y["text"])
     with torch.no_grad():
@@ -407,4 +389,5 @@ def _cmdm_text_embed_row() -> Row:
         other = inner(x, t, dict(y, text_embed=compare.random_embedding(emb)))
     err = common.bit_diff(own, plain) + float(torch.equal(other, plain))
     check = "compare: CMDM reads y['text_embed'] (ICG's condition) in both branches"
-    return Row(check, 2, err, 0.0)
+    rows.append(Row(check, 2, err, 0.0))
+    return rows + methods.reproduce_rows("omnicontrol", parse)
