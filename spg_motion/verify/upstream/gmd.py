@@ -1,4 +1,4 @@
-"""GMD (diffusion and loops: ``gdconfig``); details: docs/gmd.md.
+"""GMD's harness file for ``contract`` (diffusion, loops: ``gdconfig``; docs/gmd.md).
 
 Special: loops always ``cond_fn_with_grad``; x0 motion, eps trajectory, two-head models,
 CFG's ``y['scale']``, ``cond_fn``, clip, fp16; generate.py and two stages run as is.

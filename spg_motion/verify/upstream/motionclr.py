@@ -364,9 +364,9 @@ FLAGS = [  # flags -> opt's SPG settings (scale, kernel, start, stop)
     ("--spg_preset motionclr-cfg --spg_scale 0.2 --spg_stop 0.5", (0.2, 9, 0.0, 0.5)),
 ]
 FLAGS = [(f, contract.spg("", *w).settings) for f, w in FLAGS]
-# bad values: exit 2 (the error names no flag in particular)
+# bad values: exit 2, the parser error naming the first flag
 BAD = ["--spg_kernel 4", "--spg_start 0.8 --spg_stop 0.2", "--spg_preset mdm-kit"]
-BAD = [(f, "") for f in BAD]
+BAD = [(f, f.split()[0]) for f in BAD]
 COMPARE_CLI = "compare: flags (generate, evaluate options) reach opt; bad ones, two at once: errors naming them"
 COMPARE_GOOD = [  # flags -> opt's attributes
     ("--icg_scale 0.5", dict(icg_scale=0.5, sg_scale=0.0, sg_shift=None)),

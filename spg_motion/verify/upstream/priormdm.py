@@ -97,7 +97,7 @@ def _x(case, key: str, default: Any = None) -> Any:
 
 
 def make(tree: str, work: str, role: str) -> contract.Upstream:
-    """PriorMDM at tree for the rows (args.json models in work); CFG: 2 calls a step."""
+    """PriorMDM at tree for the rows (args.json models in work); 2 calls a step: CFG, blend."""
     common.setup(np_float=True)
     stubs.install("clip", "smplx", *stubs.missing("scipy", "einops"))
     from spg_motion.adapters.priormdm import enable_spg
