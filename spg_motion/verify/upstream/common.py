@@ -151,19 +151,6 @@ class LoggingMock(MockDenoiser):
         return super().forward(x, timesteps, y)
 
 
-def expected_calls(diffusion, start, stop, per_step: int, spg_on: bool, run=None):
-    """Model calls per original timestep of the first run steps: per_step, twice that on guided steps."""
-    from spg_motion.verify import reference as ref
-
-    n = diffusion.num_timesteps
-    tmap = getattr(diffusion, "timestep_map", list(range(n)))
-    return {
-        int(tmap[n - 1 - i]): per_step
-        * (1 + int(spg_on and ref.guided_step(i, n, start, stop)))
-        for i in range(n if run is None else run)
-    }
-
-
 def calls_err(steps: Iterable[int], want: Dict[int, int]) -> int:
     """sum over timesteps of |calls seen - calls wanted| (steps: the timestep of every call)."""
     seen = {}  # type: Dict[int, int]

@@ -105,9 +105,10 @@ def make(tree: str, work: str, role: str) -> contract.Upstream:
     up.update(reference=_reference, groups=_groups, compare_tol=LOOP_TOL_AMPLIFIED)
     up.update(cli=lambda: _cli_rows(work, paths), seed=lambda i: SEED + i)
     up.update(compare_cli=lambda: gdconfig.compare_cli_rows(work, m, CGOOD, CBAD))
-    up.update(extra=lambda role, saved: _extra(role, saved, on))
+    up.update(extra=lambda role, saved: _extra(role, saved, on, upstream))
     guided = contract.guided(tree, enable_spg, old=gdconfig.old_of(paths["ddim"]))
-    return contract.Upstream(name="condmdi", **up, **guided)
+    upstream = contract.Upstream(name="condmdi", **up, **guided)
+    return upstream
 
 
 child = contract.child(make)
@@ -193,9 +194,6 @@ def _sample(d, case, seed: int):
     return out, mock.log
 
 
-# ---------------------------------------------------------------- the float64 reference
-
-
 def _reference(case, seed: int, on: bool = True) -> torch.Tensor:
     """reference.sample of the case (its method on, or SPG off), float64, in REFS."""
     x, key = case.extra, (case.name, seed, on)
@@ -258,10 +256,11 @@ def _guided_x0(x: Dict[str, Any], spg):
     return x0, tmap, abar
 
 
-def _step_errs(x: Dict[str, Any], spg, d, add) -> None:
+def _step_errs(x: Dict[str, Any], spg, d, add, reverse: bool) -> None:
     """add(row, err): d's p_mean_variance at 6 steps from random x_t vs _guided_x0."""
     n, (x0, _, abar), (scale, _, start, stop) = d.num_timesteps, _guided_x0(x, spg), spg
     m = dict(keys=0.0, reverse=float("inf"))  # inf: no reverse step
+    reverse = reverse and scale != 0 and not x.get("recg")  # (recg: no reverse order)
 
     def want(i, t, z, kw):  # err: rel. error of pred_xstart (eps: x sqrt(abar), x0's)
         return x0(z, t, kw), math.sqrt(abar[t]) if x["eps"] else 1.0
@@ -273,9 +272,10 @@ def _step_errs(x: Dict[str, Any], spg, d, add) -> None:
         keys, target = y["inpainting_mask"] & y["mask"], y["inpainted_motion"]
         # keys: max |pred_xstart - target| on keys of imputing steps (a hard constraint)
         m["keys"] = common.worst(m["keys"], float((got - target).abs()[keys].max()))
-        if scale != 0 and ref.guided_step(i, n, start, stop) and not x.get("recg"):
+        if reverse and ref.guided_step(i, n, start, stop):
             torch.manual_seed(50 + k)  # SPG's draw of the step
-            rev = common.rel_err(x0(z, t, kw, reverse=True), x0_t)
+            with torch.no_grad():
+                rev = common.rel_err(x0(z, t, kw, reverse=True), x0_t)
             m["reverse"] = -common.worst(-m["reverse"], -rev)  # min, NaN kept
 
     fresh = lambda: (_model(x)[0], _kwargs(x))  # noqa: E731
@@ -298,16 +298,16 @@ OWN = {  # the checks of CondMDI's own rows (patch, adapter: both roles' SPG)
 }
 
 
-def _extra(role: str, saved: Dict[str, Any], on) -> List[Row]:
+def _extra(role: str, saved: Dict[str, Any], on, up: contract.Upstream) -> List[Row]:
     """This role's SPG (on(case)) measured alike; base saves it, patched makes rows."""
     mine = {}  # type: Dict[str, List[float]]
     add = lambda key, *errs: mine.setdefault(key, []).extend(errs)  # noqa: E731
     for case in CASES:
         x, s, d = case.extra, common.settings_of(case.settings), on(case)
-        _step_errs(x, s, d, add)
+        _step_errs(x, s, d, add, reverse=role == "patched")  # reverse: the patch's
         out, log = RUNS[case.name, s]
         k, calls = 2 if x["cfg"] else 1, contract.steps_log(log)
-        bad = common.no_grad_err(calls, common.expected_calls(d, *s[2:], k, True), k)
+        bad = common.no_grad_err(calls, contract.want_calls(up, case, d, True), k)
         # main_grad: main calls with grad, weak ones without; else nothing has grad
         add("no_grad", bad if x["main_grad"] else sum(int(g) for _, g in calls))
         if x["fp16"]:
@@ -321,13 +321,13 @@ def _extra(role: str, saved: Dict[str, Any], on) -> List[Row]:
     off, scale = _diffusion(c, None), c.settings["spg_scale"]
     add("grad", gdconfig.grad_ratio_err(fresh, SHAPE, on(c), off, scale))
     c, seed = CASES[HOST_CASE], SEED + HOST_CASE
-    for d in (on(c), _diffusion(c, None)):  # host reads: SPG on, off
+    for d in (on(c),) + ((_diffusion(c, None),) if role == "base" else ()):  # on, off
         add("reads", common.host_reads(lambda: _sample(d, c, seed)))
     if role == "base":
         saved["condmdi"] = mine
         return []
     theirs = saved["condmdi"]  # reverse: the patch's only
-    v = {k: e + ([] if k == "reverse" else theirs[k]) for k, e in mine.items()}
+    v = {k: e + theirs.get(k, []) for k, e in mine.items()}
     rows = []
     for kind in sorted({c.extra["step"] for c in CASES}):
         tol = STEP_TOL_RECG if kind == "reconstruction guidance" else STEP_TOL
@@ -339,7 +339,7 @@ def _extra(role: str, saved: Dict[str, Any], on) -> List[Row]:
     floor = lambda c: _groups(c) and (OWN["floor"] % _groups(c)[1], _groups(c)[2])
     args = CASES, SEED, saved, _reference, floor, LOOP_TOL_AMPLIFIED
     f32 = gdconfig.reference_rows(*args)
-    (on_reads, _), (their_on, off) = mine["reads"], theirs["reads"]
+    (on_reads,), (their_on, off) = mine["reads"], theirs["reads"]
     reads = row(OWN["reads"], [abs(on_reads - off) + abs(their_on - off)], n=2)
     return rows + own[:3] + f32 + own[3:] + [reads]
 
